@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from companion import frames
 from companion.controller import Controller
-from companion.link import LazyMessage, UdpEndpoint, mavlink
+from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.mission.runner import log_row
 from companion.tlog import TlogWriter
@@ -67,10 +67,6 @@ class StateAdapter:
         us = msg.time_usec
         ms = us // 1000
         if lpn is None or aq is None or lpn.time_boot_ms != ms or aq.time_boot_ms != ms:
-            if isinstance(msg, LazyMessage):  # the fallback needs every field: decode now
-                msg = msg.decode()
-                if msg is None:
-                    return None
             return self._from_hil_state(msg)
         return self._pair(us)
 
@@ -117,8 +113,8 @@ def run_direct(
     # raw IMU and GPS are for an autopilot's estimator; direct mode records them unread
     link.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_GPS})
     link.spin_s = 0.002
-    # HIL_STATE_QUATERNION closes each batch; its time is all we read when the estimator pair came along
-    link.lazy_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+    link.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                               mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # fmt: skip
     out = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, peer=gcs, tlog=tlog) if gcs else None
     ctrl = Controller(P, C, ms.obstacles)
     adapter = StateAdapter()

@@ -1,5 +1,6 @@
-"""A MAVLink 2 endpoint on a UDP socket: encode/decode with pymavlink, count what crosses,
-record both directions to a tlog. Translation only; no control logic here."""
+"""A MAVLink 2 endpoint on a UDP socket: encode/decode (the fast codec for the hot
+numeric messages, pymavlink for the rest), count what crosses, record both directions
+to a tlog. Translation only; no control logic here."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from dataclasses import dataclass, field
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from companion.mavfast import codec_for  # noqa: E402
 from companion.tlog import TlogWriter  # noqa: E402
 
 
@@ -40,57 +42,111 @@ class UdpEndpoint:
         self.peer = peer
         self.tlog = tlog
         self.stats = LinkStats()
-        # message ids this endpoint records and counts but does not decode (hot-path saving)
+        # message ids parsed by the fast codec into records (attribute access, get_type())
+        self.fast_ids: frozenset[int] = frozenset()
+        # message ids this endpoint CRC-checks, counts and records but does not decode
         self.skip_ids: frozenset[int] = frozenset()
-        # message ids handed out undecoded as LazyMessage (decoded only if someone asks)
-        self.lazy_ids: frozenset[int] = frozenset()
         # lockstep peers answer within microseconds: poll this long before sleeping in the
         # kernel, which saves the wake-up latency twice per interval (0: always block)
         self.spin_s = 0.0
+        self._timeout: float | None = -1.0  # the socket's timeout as last set (-1: unknown)
 
     @property
     def port(self) -> int:
         return self.sock.getsockname()[1]
 
+    def _frames(self, msgs) -> list[bytes]:
+        """Encode, each with the next sequence number: the fast codec where it applies
+        (byte-identical), pymavlink for text fields and signed links."""
+        mav = self.mav
+        fast = not mav.signing.sign_outgoing
+        bufs = []
+        for m in msgs:
+            c = codec_for(m.get_msgId()) if fast else None
+            bufs.append(c.frame(m, mav.seq, mav.srcSystem, mav.srcComponent) if c else m.pack(mav))
+            mav.seq = (mav.seq + 1) & 0xFF
+        self.stats.tx_packets += len(bufs)
+        if self.tlog is not None:
+            self.tlog.write_many(bufs)
+        return bufs
+
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
         """Send the messages in one datagram (a lockstep batch costs one wake-up, not five)."""
         if self.peer is None:
             return
-        bufs = [m.pack(self.mav) for m in msgs]
-        self.sock.sendto(b"".join(bufs), self.peer)
-        self.stats.tx_packets += len(bufs)
-        if self.tlog is not None:
-            self.tlog.write_many(bufs)
+        self.sock.sendto(b"".join(self._frames(msgs)), self.peer)
 
-    def recv(self, timeout_s: float | None) -> list[mavlink.MAVLink_message]:
+    def recv(self, timeout_s: float | None) -> list:
         """Messages from the next datagram (empty on timeout). Learns the peer if unset."""
         data = None
+        sock = self.sock
         if self.spin_s > 0.0 and timeout_s:
-            self.sock.setblocking(False)
+            if self._timeout != 0.0:  # each mode change is a system call: only when it changes
+                sock.setblocking(False)
+                self._timeout = 0.0
             end = time.perf_counter() + min(self.spin_s, timeout_s)
             while True:
                 try:
-                    data, addr = self.sock.recvfrom(65535)
+                    data, addr = sock.recvfrom(65535)
                     break
                 except BlockingIOError:
                     if time.perf_counter() > end:
                         break
         if data is None:
-            self.sock.settimeout(timeout_s)
+            if self._timeout != timeout_s:
+                sock.settimeout(timeout_s)
+                self._timeout = timeout_s
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr = sock.recvfrom(65535)
             except (TimeoutError, BlockingIOError):
                 return []
         if self.peer is None:
             self.peer = addr
-        lazy: list[LazyMessage] = []
-        if self.skip_ids or self.lazy_ids:
-            data = self._skip_frames(data, lazy)
-        out = self._decode(data)
-        return out + lazy if lazy else out
+        return self._ingest(data)
 
-    def _decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        """Parse, count and record what arrived."""
+    def _ingest(self, data: bytes) -> list:
+        """Frame, check, count and record one datagram, in arrival order. Whole unsigned
+        MAVLink 2 frames of `fast_ids` are parsed by the fast codec and of `skip_ids` only
+        CRC-checked; everything else (and anything not a clean run of frames) goes to
+        pymavlink."""
+        out: list = []
+        recorded: list[bytes] = []
+        stats = self.stats
+        by_type = stats.rx_by_type
+        fast_ids, skip_ids = self.fast_ids, self.skip_ids
+        plain = self.mav.signing.secret_key is None  # a signing link checks every frame in pymavlink
+        i, n = 0, len(data)
+        while plain and (fast_ids or skip_ids) and i + 12 <= n and data[i] == 0xFD and not data[i + 2] & 1:
+            size = 12 + data[i + 1]
+            if i + size > n:
+                break
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            frame = data[i : i + size]
+            i += size
+            c = codec_for(msgid) if (msgid in fast_ids or msgid in skip_ids) else None
+            if c is None:
+                out += self._parse(frame, recorded)
+                continue
+            if msgid in fast_ids:
+                rec = c.parse(frame)
+                if rec is None:
+                    stats.rx_bad += 1
+                    continue
+                out.append(rec)
+            elif not c.check(frame):
+                stats.rx_bad += 1
+                continue
+            stats.rx_packets += 1
+            name = c.cls.msgname
+            by_type[name] = by_type.get(name, 0) + 1
+            recorded.append(frame)
+        if i < n:
+            out += self._parse(data[i:] if i else data, recorded)
+        if self.tlog is not None and recorded:
+            self.tlog.write_many(recorded)
+        return out
+
+    def _parse(self, data: bytes, recorded: list[bytes]) -> list:
         out = []
         stats = self.stats
         by_type = stats.rx_by_type
@@ -102,74 +158,13 @@ class UdpEndpoint:
             stats.rx_packets += 1
             by_type[name] = by_type.get(name, 0) + 1
             out.append(msg)
-        if self.tlog is not None and out:
-            self.tlog.write_many([m.get_msgbuf() for m in out])
+            recorded.append(msg.get_msgbuf())
         return out
-
-    def _skip_frames(self, data: bytes, lazy: list) -> bytes:
-        """Split off whole MAVLink 2 frames whose id is in skip_ids (recorded, not decoded)
-        or in lazy_ids (recorded, handed out undecoded); anything that is not a well-formed
-        run of v2 frames is left to the full parser."""
-        keep = bytearray()
-        i, n = 0, len(data)
-        while i < n:
-            if data[i] != 0xFD or i + 10 > n:
-                keep += data[i:]
-                break
-            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-            if i + size > n:
-                keep += data[i:]
-                break
-            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-            if msgid in self.lazy_ids:
-                frame = bytes(data[i : i + size])
-                lazy.append(LazyMessage(msgid, frame))
-                self.stats.rx_packets += 1
-                name = mavlink.mavlink_map[msgid].msgname
-                self.stats.rx_by_type[name] = self.stats.rx_by_type.get(name, 0) + 1
-                if self.tlog is not None:
-                    self.tlog.write(frame)
-            elif msgid in self.skip_ids:
-                self.stats.rx_packets += 1
-                name = mavlink.mavlink_map[msgid].msgname if msgid in mavlink.mavlink_map else str(msgid)
-                self.stats.rx_by_type[name] = self.stats.rx_by_type.get(name, 0) + 1
-                if self.tlog is not None:
-                    self.tlog.write(bytes(data[i : i + size]))
-            else:
-                keep += data[i : i + size]
-            i += size
-        return bytes(keep)
 
     def close(self) -> None:
         self.sock.close()
         if self.tlog is not None:
             self.tlog.close()
-
-
-class LazyMessage:
-    """A received frame not decoded yet: its type and, for messages whose first field is
-    time_usec (uint64), that time read straight from the payload; `decode()` parses the
-    frame in full, CRC checked (None if it does not check out)."""
-
-    __slots__ = ("msgid", "frame")
-
-    def __init__(self, msgid: int, frame: bytes) -> None:
-        self.msgid = msgid
-        self.frame = frame
-
-    def get_type(self) -> str:
-        return mavlink.mavlink_map[self.msgid].msgname
-
-    @property
-    def time_usec(self) -> int:
-        payload = self.frame[10 : 10 + self.frame[1]]
-        return int.from_bytes((payload + bytes(8))[:8], "little")
-
-    def decode(self):
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        msgs = [m for m in parser.parse_buffer(self.frame) or [] if m.get_type() != "BAD_DATA"]
-        return msgs[0] if msgs else None
 
 
 class TcpServerEndpoint(UdpEndpoint):
@@ -189,8 +184,8 @@ class TcpServerEndpoint(UdpEndpoint):
         self.conn: socket.socket | None = None
         self.tlog = tlog
         self.stats = LinkStats()
+        self.fast_ids = frozenset()
         self.skip_ids = frozenset()
-        self.lazy_ids = frozenset()
 
     @property
     def port(self) -> int:
@@ -199,11 +194,7 @@ class TcpServerEndpoint(UdpEndpoint):
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
         if self.conn is None:
             return
-        bufs = [m.pack(self.mav) for m in msgs]
-        self.conn.sendall(b"".join(bufs))
-        self.stats.tx_packets += len(bufs)
-        if self.tlog is not None:
-            self.tlog.write_many(bufs)
+        self.conn.sendall(b"".join(self._frames(msgs)))
 
     def recv(self, timeout_s: float | None) -> list[mavlink.MAVLink_message]:
         if self.conn is None:
@@ -220,7 +211,11 @@ class TcpServerEndpoint(UdpEndpoint):
             return []
         if not data:
             raise ConnectionError("the flight stack closed the connection")
-        return self._decode(data)
+        recorded: list[bytes] = []
+        out = self._parse(data, recorded)  # a byte stream: pymavlink keeps partial frames
+        if self.tlog is not None and recorded:
+            self.tlog.write_many(recorded)
+        return out
 
     def close(self) -> None:
         if self.conn is not None:

@@ -36,7 +36,6 @@ class PlantState:
         return PlantState(x, [0.0, 0.0, 0.0, 0.0], landed=p[2] <= 0.0)
 
 
-
 @dataclass(slots=True)
 class Disturbance:
     """Disturbance inputs held over one step: the paper's D (4, on [ż, φ̇, θ̇, ψ̇]),

@@ -64,6 +64,7 @@ class LockstepServer:
         self.transport = "tcp" if tcp else "udp"
         if not tcp:
             self.link.spin_s = 0.002  # see UdpEndpoint.spin_s
+        self.link.fast_ids = frozenset({px4_api.mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS})
         self.peer_timeout_s = peer_timeout_s
         self.step_timeout_s = step_timeout_s
         self.truth = TruthLog()
@@ -144,8 +145,8 @@ class LockstepServer:
             self.link.recv(min(left, 1.0))
         n_ticks = int(round(ms.duration_s * 1e6 / eng.interval_us)) + 1
         t0 = time.perf_counter()
+        self._send_batch()
         for k in range(n_ticks):
-            self._send_batch()
             if k == n_ticks - 1:
                 self.truth.f_act.append(list(eng.state.f))
                 self.truth.rho.append(ms.faults.rho(eng.t))
@@ -163,6 +164,7 @@ class LockstepServer:
                 armed = self.armed = bool(msg.mode & MODE_ARMED)
                 thrusts = decode_commands(list(msg.controls[:4]), ms.vehicle) if armed else [0.0] * 4
             row = eng.step(thrusts)
+            self._send_batch()  # the flight stack waits on this: bookkeeping comes after
             self.truth.f_act.append(list(row.f))
             self.truth.rho.append(row.rho)
             self.truth.plant_saturated.append(row.plant_saturated)

@@ -215,18 +215,43 @@ def test_state_adapter_flies_from_hil_state_quaternion_alone():
                sum((a + b) ** 2 for a, b in zip(s.q, q, strict=True))) < 1e-12  # fmt: skip
 
 
-def test_lazy_hil_state_is_decoded_for_the_fallback_and_refused_when_corrupt():
+def test_fast_decoded_hil_state_feeds_the_fallback_and_a_corrupt_one_is_dropped():
     from companion.direct import StateAdapter
-    from companion.link import LazyMessage, mavlink
+    from companion.link import UdpEndpoint, mavlink
     from sim_bridge import px4_api
 
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     frame = px4_api.hil_state_quaternion(4000, (1.0, 2.0, 3.0), (0.0,) * 3, (1.0, 0.0, 0.0, 0.0), (0.0,) * 3,
                                          (0.0,) * 3).pack(mav)  # fmt: skip
-    lazy = LazyMessage(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, frame)
-    assert lazy.get_type() == "HIL_STATE_QUATERNION" and lazy.time_usec == 4000
-    f = StateAdapter().feed(lazy)  # no LOCAL_POSITION_NED / ATTITUDE_QUATERNION: decoded in full
-    assert f is not None and f.time_usec == 4000
-    bad = bytearray(frame)
-    bad[20] ^= 0xFF  # a flipped payload byte fails the CRC
-    assert StateAdapter().feed(LazyMessage(lazy.msgid, bytes(bad))) is None
+    ep = UdpEndpoint(1, 191)
+    try:
+        ep.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+        (rec,) = ep._ingest(frame)
+        assert rec.get_type() == "HIL_STATE_QUATERNION" and rec.time_usec == 4000
+        f = StateAdapter().feed(rec)  # no LOCAL_POSITION_NED / ATTITUDE_QUATERNION: the fallback
+        assert f is not None and f.time_usec == 4000
+        bad = bytearray(frame)
+        bad[20] ^= 0xFF  # a flipped payload byte fails the CRC
+        assert ep._ingest(bytes(bad)) == [] and ep.stats.rx_bad == 1 and ep.stats.rx_packets == 1
+    finally:
+        ep.close()
+
+
+def test_ingest_keeps_arrival_order_across_fast_skipped_and_pymavlink_frames():
+    from companion.link import UdpEndpoint, mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    msgs = [mavlink.MAVLink_statustext_message(4, b"hello", 0, 0),
+            mavlink.MAVLink_local_position_ned_message(1, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0),
+            mavlink.MAVLink_hil_gps_message(1, 3, 1, 2, 3, 100, 100, 0, 0, 0, 0, 0, 10, 0, 0),
+            mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)]  # fmt: skip
+    data = b"".join(m.pack(mav) for m in msgs)
+    ep = UdpEndpoint(1, 191)
+    try:
+        ep.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+        ep.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_GPS})
+        out = ep._ingest(data)
+        assert [m.get_type() for m in out] == ["STATUSTEXT", "LOCAL_POSITION_NED", "HEARTBEAT"]
+        assert out[1].z == 3.0 and ep.stats.rx_by_type["HIL_GPS"] == 1 and ep.stats.rx_packets == 4
+    finally:
+        ep.close()

@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/companion mission run configs/missions/paper.toml --json $(OUT)/paper/metrics.json --plots $(OUT)/paper
+	$(BIN)/companion mission run configs/missions/paper.toml --out $(OUT)/paper --plots $(OUT)/paper/plots
 
 compare: $(STAMP)
 	$(BIN)/companion mission compare configs/missions/paper.toml
@@ -31,6 +31,7 @@ bench: $(STAMP)
 	@mkdir -p $(OUT)
 	$(BIN)/python bench/bench_core.py --json $(OUT)/bench.json
 	$(BIN)/python bench/bench_link.py --json $(OUT)/bench-link.json
+	$(BIN)/python bench/bench_replay.py --json $(OUT)/bench-replay.json
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache

@@ -145,6 +145,12 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
         print("companion: error: --speed runs the simulator in real time over MAVLink; drop --in-process",
               file=sys.stderr)  # fmt: skip
         return EXIT_USAGE
+    if a.out:
+        if a.in_process:
+            print("companion: error: --out records a MAVLink session; drop --in-process", file=sys.stderr)
+            return EXIT_USAGE
+        a.tlog = a.tlog or str(Path(a.out) / "session.tlog")
+        a.json = a.json or str(Path(a.out) / "metrics.json")
     r, m = _run_one(ms, a.variant, a.quiet, a.in_process, a.tlog, a.speed)
     checks = evaluate(m, r)
     passed = all(ok for _, ok, _ in checks)
@@ -165,6 +171,12 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
 
         paths = write_plots(r, a.plots)
         print(f"plots written: {', '.join(str(p) for p in paths)}")
+    if a.out:
+        from companion.replay import replay, report_data
+        from companion.report import write_report
+
+        rr = replay(a.tlog, a.mission)
+        print(f"report written to {write_report(report_data(rr, m), Path(a.out) / 'report.html')}")
     return EXIT_OK if passed else EXIT_FAILED
 
 
@@ -194,6 +206,133 @@ def cmd_mission_compare(a: argparse.Namespace) -> int:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(results, indent=2) + "\n")
         print(f"metrics written to {a.json}")
+    return EXIT_OK
+
+
+class _Bar:
+    """A percentage bar on a terminal (stderr); silent when stderr is not a terminal."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.tty = sys.stderr.isatty()
+        self.shown = -1
+
+    def __call__(self, fraction: float) -> None:
+        if not self.tty:
+            return
+        pct = int(100 * min(max(fraction, 0.0), 1.0))
+        if pct != self.shown:
+            self.shown = pct
+            n = pct * 30 // 100
+            print(f"\r  {self.label} [{'#' * n}{'.' * (30 - n)}] {pct:3d} %", end="", file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if self.tty and self.shown >= 0:
+            print(file=sys.stderr)
+
+
+def _replay(a: argparse.Namespace, estimator: str):
+    from companion.logs.tlog_reader import LogError
+    from companion.replay import replay
+
+    bar = _Bar(f"reading {Path(a.log).name}") if not a.quiet else None
+    try:
+        return replay(a.log, a.mission, estimator, bar)
+    except (LogError, ConfigError) as e:
+        if bar:
+            bar.done()
+        print(f"companion: error: {e}", file=sys.stderr)
+        return None
+    finally:
+        if bar:
+            bar.done()
+
+
+def cmd_replay(a: argparse.Namespace) -> int:
+    from companion.replay import report_data, summary, write_csv
+
+    r = _replay(a, a.estimator)
+    if r is None:
+        return EXIT_USAGE
+    s = summary(r)
+    L = r.log
+    for w in L.warnings:
+        print(f"companion: warning: {w}", file=sys.stderr)
+    v = s["vehicle"]
+    print(f"{L.path}: {L.format}, {L.valid_messages} valid messages of {len(L.counts)} types, {L.duration_s:.1f} s "
+          f"of state")  # fmt: skip
+    print(f"vehicle: system {v['system']} component {v['component']}, {v['type']}, autopilot {v['autopilot']}")
+    print(f"{r.mission_note}")
+    print(f"estimator: {r.estimator_note}")
+    for key in ("estimate", "relative"):
+        if key in s and (key == "estimate" or s["relative"]["mode"] != s["estimate"]["mode"]):
+            e = s[key]
+            print(f"  ρ̂ {e['mode']} (median over the last third): {_fmt(e['median_last_third'])}; "
+                  f"weakest motor {e['weakest_motor']}")  # fmt: skip
+    if "planner" in s:
+        pl = s["planner"]
+        print(f"planner (goal: {pl['goal']}): min surface clearance {_fmt(pl['min_surface_clearance_m'])} m, "
+              f"{len(pl['collisions'])} collision(s) of the recorded path, trapped {pl['trapped_s']:g} s")  # fmt: skip
+        for c in pl["collisions"][:10]:
+            print(f"  inside obstacle {c['obstacle']} from {c['t_start_s']:.2f} to {c['t_end_s']:.2f} s "
+                  f"(deepest {c['min_clearance_m']:.2f} m)")  # fmt: skip
+    if "rerun" in s:
+        rr = s["rerun"]
+        print(f"re-run: {rr['actuator_compared']} actuator messages, {rr['actuator_mismatches']} differ "
+              f"(max |Δ| {rr['actuator_max_abs_diff']:g}); {rr['rho_compared']} ρ̂ values, {rr['rho_mismatches']} "
+              f"differ (max |Δ| {rr['rho_max_abs_diff']:g}) → "
+              f"{'identical' if rr['identical'] else 'DIFFERENT'}")  # fmt: skip
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(s, indent=2, default=float) + "\n")
+        print(f"summary written to {a.json}")
+    if a.csv:
+        print(f"samples written to {write_csv(r, a.csv)}")
+    if a.plots or a.report:
+        from companion.report import render_figures, write_report
+
+        d = report_data(r)
+        if a.plots:
+            out = Path(a.plots)
+            out.mkdir(parents=True, exist_ok=True)
+            for stem, _, png in render_figures(d):
+                (out / f"{stem}.png").write_bytes(png)
+            print(f"figures written to {out}")
+        if a.report:
+            print(f"report written to {write_report(d, a.report)}")
+    return EXIT_OK
+
+
+def cmd_report(a: argparse.Namespace) -> int:
+    """A run directory (from `mission run --out`) or a log → one HTML page."""
+    from companion.replay import report_data
+    from companion.report import write_report
+
+    src = Path(a.source)
+    metrics = None
+    if src.is_dir():
+        logs = sorted(src.glob("*.tlog")) + sorted(src.glob("*.ulg"))
+        if not logs:
+            print(f"companion: error: {src}: no .tlog or .ulg in this directory", file=sys.stderr)
+            return EXIT_USAGE
+        a.log = str(logs[0])
+        mfile = src / "metrics.json"
+        if mfile.is_file():
+            try:
+                metrics = json.loads(mfile.read_text())
+            except ValueError:
+                print(f"companion: warning: {mfile}: not valid JSON, left out", file=sys.stderr)
+        out = Path(a.out) if a.out else src / "report.html"
+    else:
+        a.log = str(src)
+        out = Path(a.out) if a.out else src.with_suffix(".html")
+    r = _replay(a, "auto")
+    if r is None:
+        return EXIT_USAGE
+    for w in r.log.warnings:
+        print(f"companion: warning: {w}", file=sys.stderr)
+    path = write_report(report_data(r, metrics), out)
+    print(f"report written to {path} (open it in a browser)")
     return EXIT_OK
 
 
@@ -231,6 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly the truth model in this process instead of over MAVLink (same trajectory, faster)",
     )
     run.add_argument("--tlog", metavar="PATH", help="where to record the MAVLink session (default out/tlogs/…)")
+    run.add_argument("--out", metavar="DIR", help="a run directory: session.tlog, metrics.json and report.html "
+                     "(open it in a browser; `companion report DIR` remakes it)")  # fmt: skip
     run.add_argument("--speed", type=float, metavar="FACTOR",
                      help="real-time mode: the simulator runs at FACTOR × wall clock instead of lockstep and "
                      "counts missed control deadlines")  # fmt: skip
@@ -282,6 +423,41 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--state-timeout", type=float, default=5.0, help="give up after this long without state (s)")
     rn.add_argument("--quiet", action="store_true")
     rn.set_defaults(func=cmd_run)
+
+    rp = sub.add_parser(
+        "replay",
+        help="replay a MAVLink log (.tlog) or PX4 ULog (.ulg) through the estimator and planner",
+        description="Read a telemetry log (PX4 or ArduPilot, MAVLink 1/2, damaged parts reported and skipped), "
+        "pick the vehicle by its heartbeat, and run the passive motor-effectiveness estimator (absolute with a "
+        "vehicle model from --mission, relative otherwise), the APF planner along the recorded path against "
+        "--mission's obstacles, and, on this companion's own sessions, a deterministic re-run of the controller. "
+        "Exit 0 (with warnings for damaged logs), 2 when the file holds no valid data or the mission is invalid.",
+    )
+    rp.add_argument("log", metavar="LOG", help="a .tlog (MAVProxy/QGC/this companion) or a PX4 .ulg")
+    rp.add_argument("--mission", metavar="FILE", help="vehicle model, obstacles and target (default: the one the "
+                    "session's .json record names, if any)")  # fmt: skip
+    rp.add_argument("--estimator", choices=("auto", "adaptive", "passive", "relative"), default="auto",
+                    help="auto: the adaptive re-run where possible, plus the passive one; passive: the wrench "
+                    "balance (absolute, needs a vehicle model) or relative; relative: commands only")  # fmt: skip
+    rp.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    rp.add_argument("--csv", metavar="PATH", help="write per-sample state, estimate and planner columns")
+    rp.add_argument("--plots", metavar="DIR", help="write the figures as PNGs")
+    rp.add_argument("--report", metavar="HTML", help="write the HTML report too")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+    rp.set_defaults(func=cmd_replay)
+
+    rep = sub.add_parser(
+        "report",
+        help="one self-contained HTML page for a run directory or a log",
+        description="Make an HTML page (figures embedded) from a run directory written by `mission run --out DIR` "
+        "or from a .tlog/.ulg: trajectory and obstacles, tracking errors, ρ̂ against the true ρ where known, "
+        "motor commands, events timeline, link statistics.",
+    )
+    rep.add_argument("source", metavar="RUN_DIR_OR_LOG")
+    rep.add_argument("--mission", metavar="FILE", help="mission to use (default: the session's record)")
+    rep.add_argument("-o", "--out", metavar="HTML", help="output page (default: DIR/report.html or LOG.html)")
+    rep.add_argument("--quiet", action="store_true", help="no progress bar")
+    rep.set_defaults(func=cmd_report)
     return p
 
 

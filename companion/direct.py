@@ -9,16 +9,19 @@ onboard controller and STATUSTEXT on events. Every packet both ways goes to the 
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
-from companion import frames
+from companion.adapter import StateAdapter
 from companion.controller import Controller
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.mission.runner import log_row
 from companion.tlog import TlogWriter
-from companion.wire import StateFields, decode_commands, decode_state, encode_commands
+from companion.wire import decode_commands, decode_state, encode_commands
 
 MODE_ARMED = 128
 FLAG_LOCKSTEP = 1
@@ -30,58 +33,6 @@ _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _PAD12 = [0.0] * 12
 
 
-class StateAdapter:
-    """Whatever state arrives → one StateFields per batch. Direct mode takes position and
-    velocity from LOCAL_POSITION_NED and attitude and rates from ATTITUDE_QUATERNION, both
-    float32, stamped by the HIL_STATE_QUATERNION that closes the batch. A simulator that
-    sends only the PX4 API's HIL_STATE_QUATERNION is flown from that alone (degE7, mm,
-    cm/s: coarser), in a local frame about its first position."""
-
-    def __init__(self) -> None:
-        self.lpn = None
-        self.aq = None
-        self.origin: tuple[float, float, float] | None = None
-        self.fallbacks = 0
-
-    def _keep(self, msg) -> bool:
-        """Remember the estimator-like pieces; True if msg was one of them."""
-        kind = msg.get_type()
-        if kind == "LOCAL_POSITION_NED":
-            self.lpn = msg
-        elif kind == "ATTITUDE_QUATERNION":
-            self.aq = msg
-        else:
-            return False
-        return True
-
-    def _pair(self, time_usec: int) -> StateFields:
-        lpn, aq = self.lpn, self.aq
-        ned = (lpn.x, lpn.y, lpn.z, lpn.vx, lpn.vy, lpn.vz, aq.q1, aq.q2, aq.q3, aq.q4,
-               aq.rollspeed, aq.pitchspeed, aq.yawspeed)  # fmt: skip
-        return StateFields(time_usec, ned)
-
-    def feed(self, msg) -> StateFields | None:
-        if self._keep(msg) or msg.get_type() != "HIL_STATE_QUATERNION":
-            return None
-        lpn, aq = self.lpn, self.aq
-        us = msg.time_usec
-        ms = us // 1000
-        if lpn is None or aq is None or lpn.time_boot_ms != ms or aq.time_boot_ms != ms:
-            return self._from_hil_state(msg)
-        return self._pair(us)
-
-    def _from_hil_state(self, msg) -> StateFields:
-        g = (frames.degE7_to_deg(msg.lat), frames.degE7_to_deg(msg.lon), frames.mm_to_m(msg.alt))
-        if self.origin is None:
-            self.origin = g
-        self.fallbacks += 1
-        p_ned = frames.enu_to_ned(frames.global_to_local_enu(g, self.origin))
-        v_ned = (frames.cmps_to_mps(msg.vx), frames.cmps_to_mps(msg.vy), frames.cmps_to_mps(msg.vz))
-        q = msg.attitude_quaternion
-        return StateFields(msg.time_usec, (*p_ned, *v_ned, q[0], q[1], q[2], q[3], msg.rollspeed, msg.pitchspeed,
-                                           msg.yawspeed))  # fmt: skip
-
-
 @dataclass
 class DirectResult:
     rows: list[tuple] = field(default_factory=list)
@@ -90,6 +41,20 @@ class DirectResult:
     wall_time_s: float = 0.0
     link: dict = field(default_factory=dict)
     completed: bool = False
+
+
+def sidecar_path(tlog_path: str | Path) -> Path:
+    return Path(str(tlog_path) + ".json")
+
+
+def write_sidecar(tlog_path: str | Path, ms: Mission, variant: str) -> None:
+    """What a replay needs beyond the packets to re-run the session: which mission (and
+    the hash of its file, to notice an edited one), variant and seed."""
+    src = Path(ms.source).resolve()
+    digest = hashlib.sha256(src.read_bytes()).hexdigest() if src.is_file() else None
+    meta = {"recorded_by": "companion direct mode", "mission": str(src), "mission_sha256": digest,
+            "variant": variant, "seed": ms.seed, "ftc_rate_hz": ms.controller.ftc_rate_hz}  # fmt: skip
+    sidecar_path(tlog_path).write_text(json.dumps(meta, indent=2) + "\n")
 
 
 def _statustext(severity: int, text: str):
@@ -115,7 +80,12 @@ def run_direct(
     link.spin_s = 0.002
     link.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                                mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # fmt: skip
-    out = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, peer=gcs, tlog=tlog) if gcs else None
+    # the GCS output; without a GCS its messages still go to the tlog, so a replay finds ρ̂
+    out = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, peer=gcs, tlog=tlog) if gcs or tlog else None
+    if out is not None:
+        out.record_unsent = True
+    if tlog_path:
+        write_sidecar(tlog_path, ms, variant)
     ctrl = Controller(P, C, ms.obstacles)
     adapter = StateAdapter()
     res = DirectResult()
@@ -136,7 +106,7 @@ def run_direct(
         while True:
             msgs = link.recv(state_timeout_s)
             if not msgs:
-                if out:
+                if out is not None:
                     out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
                 raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
             for msg in msgs:
@@ -159,7 +129,7 @@ def run_direct(
                 if step.ref.trapped != trapped_prev:
                     text = "trap detected: climbing over" if step.ref.trapped else "trap left"
                     res.events.append((st.t, "trap detected" if step.ref.trapped else "trap left"))
-                    if out:
+                    if out is not None:
                         out.send(_statustext(mavlink.MAV_SEVERITY_WARNING if step.ref.trapped else 6, text))
                     trapped_prev = step.ref.trapped
                 rh = step.ftc.rho_hat
@@ -173,15 +143,15 @@ def run_direct(
                     for i in sorted(faulty - faulty_prev):
                         text = f"fault detected: motor {i + 1} effectiveness {step.ftc.rho_hat[i]:.2f}"
                         res.events.append((st.t, text))
-                        if out:
+                        if out is not None:
                             out.send(_statustext(mavlink.MAV_SEVERITY_WARNING, text))
                     for i in sorted(faulty_prev - faulty):
                         text = f"fault cleared: motor {i + 1} effectiveness {step.ftc.rho_hat[i]:.2f}"
                         res.events.append((st.t, text))
-                        if out:
+                        if out is not None:
                             out.send(_statustext(mavlink.MAV_SEVERITY_NOTICE, text))
                     faulty_prev = faulty
-                if out and us >= next_pub:
+                if out is not None and us >= next_pub:
                     next_pub += PUBLISH_PERIOD_US
                     boot_ms = us // 1000
                     for i, v in enumerate(step.ftc.rho_hat):
@@ -190,7 +160,7 @@ def run_direct(
                         out.send(mavlink.MAVLink_named_value_float_message(boot_ms, f"DBAR{i + 1}".encode(), v))
                     data = list(step.ftc.rho_hat) + list(step.ftc.dbar_hat)
                     out.send(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 8)))
-                if out and us >= next_hb:
+                if out is not None and us >= next_hb:
                     next_hb += HEARTBEAT_PERIOD_US
                     out.send(heartbeat)
                 if progress is not None and us >= next_progress:
@@ -205,5 +175,5 @@ def run_direct(
         res.reanchors = ctrl.ref.reanchor_count
         res.link = link.stats.as_dict()
         link.close()
-        if out:
+        if out is not None:
             out.sock.close()

@@ -50,6 +50,7 @@ class UdpEndpoint:
         # kernel, which saves the wake-up latency twice per interval (0: always block)
         self.spin_s = 0.0
         self._timeout: float | None = -1.0  # the socket's timeout as last set (-1: unknown)
+        self.record_unsent = False
 
     @property
     def port(self) -> int:
@@ -71,8 +72,13 @@ class UdpEndpoint:
         return bufs
 
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
-        """Send the messages in one datagram (a lockstep batch costs one wake-up, not five)."""
+        """Send the messages in one datagram (a lockstep batch costs one wake-up, not five).
+        With no peer they are dropped, or only recorded where `record_unsent` is set (a
+        session's debug values belong in its tlog even when no ground station listens)."""
         if self.peer is None:
+            if self.record_unsent and self.tlog is not None:
+                self._frames(msgs)
+                self.stats.tx_packets -= len(msgs)  # recorded, not sent
             return
         self.sock.sendto(b"".join(self._frames(msgs)), self.peer)
 

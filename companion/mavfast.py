@@ -44,13 +44,16 @@ class FastRecord:
         return self.raw_frame
 
     def get_srcSystem(self) -> int:
-        return self.raw_frame[5]
+        f = self.raw_frame
+        return f[5] if f[0] == MAGIC_V2 else f[3]  # MAVLink 1: magic, len, seq, sys, comp, id
 
     def get_srcComponent(self) -> int:
-        return self.raw_frame[6]
+        f = self.raw_frame
+        return f[6] if f[0] == MAGIC_V2 else f[4]
 
     def get_seq(self) -> int:
-        return self.raw_frame[4]
+        f = self.raw_frame
+        return f[4] if f[0] == MAGIC_V2 else f[2]
 
 
 class MessageCodec:
@@ -115,6 +118,11 @@ class MessageCodec:
         got = frame[HEADER_LEN + n] | (frame[HEADER_LEN + n + 1] << 8)
         if _crc(self.crc_extra, _crc(frame[1 : HEADER_LEN + n], 0xFFFF)) != got:
             return None
+        return self.unpack(body, frame)
+
+    def unpack(self, body: bytes, frame: bytes) -> FastRecord:
+        """Payload bytes (MAVLink 1 or 2, CRC already checked) → record; `frame` is kept."""
+        n = len(body)
         if n < self.size:
             body += bytes(self.size - n)
         t = self.struct.unpack(body[: self.size])
@@ -125,17 +133,19 @@ class MessageCodec:
         return _new(self.record, (*vals, frame))
 
 
-_CODECS: dict[int, MessageCodec] = {}
+_CODECS: dict[tuple[str, int], MessageCodec | None] = {}
 
 
-def codec_for(msgid: int) -> MessageCodec | None:
-    """The codec for a message id (built on first use), None where pymavlink must do it."""
-    c = _CODECS.get(msgid)
-    if c is None and msgid not in _CODECS:
-        cls = mavlink.mavlink_map.get(msgid)
+def codec_for(msgid: int, dialect=mavlink) -> MessageCodec | None:
+    """The codec for a message id of a pymavlink dialect module (common by default),
+    built on first use; None where pymavlink must do it."""
+    key = (dialect.__name__, msgid)
+    c = _CODECS.get(key)
+    if c is None and key not in _CODECS:
+        cls = dialect.mavlink_map.get(msgid)
         try:
             c = MessageCodec(cls) if cls is not None else None
         except ValueError:
             c = None
-        _CODECS[msgid] = c
+        _CODECS[key] = c
     return c

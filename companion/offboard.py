@@ -16,13 +16,13 @@ import time
 from dataclasses import dataclass, field
 
 from companion import frames
-from companion.direct import StateAdapter
+from companion.adapter import TelemetryAdapter
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.position import position_control
 from companion.reference import ReferenceGenerator
 from companion.tlog import TlogWriter
-from companion.wire import StateFields, decode_state, full_scale_thrust
+from companion.wire import decode_state, full_scale_thrust
 
 PX4_OFFBOARD_MAIN_MODE = 6
 ARDUPILOT_GUIDED = 4
@@ -45,16 +45,6 @@ class OffboardResult:
     mode_switch_t: float | None = None
     events: list[tuple[float, str]] = field(default_factory=list)
     link: dict = field(default_factory=dict)
-
-
-class TelemetryAdapter(StateAdapter):
-    """Telemetry a PX4/ArduPilot autopilot streams to a companion: LOCAL_POSITION_NED and
-    ATTITUDE_QUATERNION, paired by time_boot_ms (the same wire values as direct mode)."""
-
-    def feed(self, msg) -> StateFields | None:
-        if not self._keep(msg) or self.lpn is None or self.aq is None:
-            return None
-        return self._pair(max(self.lpn.time_boot_ms, self.aq.time_boot_ms) * 1000)
 
 
 class Offboard:

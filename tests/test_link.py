@@ -67,7 +67,10 @@ def test_tlog_opens_with_mavutil_and_holds_both_directions(tmp_path):
     assert counts["LOCAL_POSITION_NED"] == ticks and counts["ATTITUDE_QUATERNION"] == ticks
     assert counts["HIL_SENSOR"] == ticks and counts["HIL_GPS"] == 21  # 10 Hz, t = 0 … 2 s
     assert counts["HIL_ACTUATOR_CONTROLS"] == ticks - 1  # sent, one per interval
-    assert counts["HEARTBEAT"] == 1  # our hello to the simulator
+    # our hello to the simulator, then the GCS output's 1 Hz heartbeat and 10 Hz ρ̂/D̄̂ (recorded
+    # even with no ground station attached, so a replay finds them)
+    assert counts["HEARTBEAT"] == 1 + 2
+    assert counts["NAMED_VALUE_FLOAT"] == 8 * 21 and counts["DEBUG_FLOAT_ARRAY"] == 21
     assert sum(counts.values()) == len(tlog_records(path))
 
 
@@ -194,7 +197,7 @@ def test_real_time_mode_at_speed_1_keeps_its_deadlines(tmp_path):
 
 def test_state_adapter_flies_from_hil_state_quaternion_alone():
     """A PX4-API simulator that sends only HIL_STATE_QUATERNION still gives one state."""
-    from companion.direct import StateAdapter
+    from companion.adapter import StateAdapter
     from companion.frames import euler_to_quat
     from companion.wire import decode_state
     from sim_bridge import px4_api
@@ -216,7 +219,7 @@ def test_state_adapter_flies_from_hil_state_quaternion_alone():
 
 
 def test_fast_decoded_hil_state_feeds_the_fallback_and_a_corrupt_one_is_dropped():
-    from companion.direct import StateAdapter
+    from companion.adapter import StateAdapter
     from companion.link import UdpEndpoint, mavlink
     from sim_bridge import px4_api
 

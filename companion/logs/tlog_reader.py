@@ -1,0 +1,347 @@
+"""Reading MAVLink telemetry logs (.tlog: an 8-byte big-endian µs timestamp before each
+packet), MAVLink 1, 2 or mixed, damaged or not.
+
+A log is framed once (fast: the CRC in C, no decoding), then only the messages replay
+needs are decoded (the fast codec; pymavlink for text messages). Framing keeps what
+pymavlink would read: every packet with a valid CRC counts, a whole packet whose CRC
+does not match (a message definition that changed since the log was written) is
+reported and skipped, bytes that are no packet at all are reported as damaged regions
+with their offsets, and an incomplete last record is reported, never fatal.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import fastcrc
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import all as dialect  # noqa: E402
+
+from companion.adapter import StateAdapter, TelemetryAdapter  # noqa: E402
+from companion.logs.flightlog import DamagedRegion, FlightLog, MotorSeries, StateSeries, VehicleInfo  # noqa: E402
+from companion.mavfast import codec_for  # noqa: E402
+from companion.wire import decode_state  # noqa: E402
+
+_crc = fastcrc.crc16.mcrf4xx
+V1, V2 = 0xFE, 0xFD
+OK, BAD_CRC, UNKNOWN = 0, 1, 2
+_CRC_EXTRA = {mid: bytes([cls.crc_extra]) for mid, cls in dialect.mavlink_map.items()}
+_MAX_GAP_US = 3_600_000_000  # a timestamp more than an hour from its neighbour is damage
+# heartbeat types that are not the vehicle (GCS, onboard computer, gimbal, ADS-B, camera, …)
+_NOT_VEHICLE = {5, 6, 18, 26, 27, 30, 31, 32, 33}
+_TYPE_NAMES = {1: "fixed wing", 2: "quadrotor", 3: "coaxial", 4: "helicopter", 13: "hexarotor", 14: "octorotor",
+               15: "tricopter"}  # fmt: skip
+_AUTOPILOT_NAMES = {3: "ArduPilot", 12: "PX4", 8: "none (MAV_AUTOPILOT_INVALID)"}
+
+
+class LogError(ValueError):
+    """A log with nothing usable in it (the message names the file)."""
+
+
+@dataclass
+class TlogScan:
+    """The framing of one log: per record (timestamp µs, frame start, frame end, message id,
+    system, component, status OK/BAD_CRC/UNKNOWN)."""
+
+    records: list[tuple[int, int, int, int, int, int, int]] = field(default_factory=list)
+    damaged: list[DamagedRegion] = field(default_factory=list)
+    partial_tail: int = 0
+    bad_crc: dict[int, int] = field(default_factory=dict)
+    size: int = 0
+
+
+def _frame_at(data: bytes, j: int, n: int):
+    """The MAVLink frame starting at j: (end, msgid, system, component, status), "partial"
+    if it runs past the end, None if j is no frame start."""
+    if j >= n:
+        return "partial"
+    m = data[j]
+    if m == V1:
+        if j + 8 > n:
+            return "partial"
+        length = data[j + 1]
+        hdr, end = 6, j + 8 + length
+        msgid, sysid, comp = data[j + 5], data[j + 3], data[j + 4]
+    elif m == V2:
+        if j + 12 > n:
+            return "partial"
+        length, flags = data[j + 1], data[j + 2]
+        if flags & 0xFE:
+            return None
+        hdr, end = 10, j + 12 + length + (13 if flags & 1 else 0)
+        msgid, sysid, comp = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16), data[j + 5], data[j + 6]
+    else:
+        return None
+    if end > n:
+        return "partial"
+    ce = _CRC_EXTRA.get(msgid)
+    if ce is None:
+        return end, msgid, sysid, comp, UNKNOWN
+    got = data[j + hdr + length] | (data[j + hdr + length + 1] << 8)
+    status = OK if _crc(ce, _crc(data[j + 1 : j + hdr + length], 0xFFFF)) == got else BAD_CRC
+    return end, msgid, sysid, comp, status
+
+
+def _resync(data: bytes, start: int, n: int) -> int:
+    """The next record start after `start` whose frame has a valid CRC (n if none)."""
+    k = start + 9
+    while True:
+        a, b = data.find(b"\xfe", k), data.find(b"\xfd", k)
+        c = min(x for x in (a, b, n) if x >= 0)
+        if c >= n:
+            return n
+        r = _frame_at(data, c, n)
+        if r is not None and r != "partial" and r[4] == OK:
+            return c - 8
+        k = c + 1
+
+
+def scan(data: bytes, progress: Callable[[float], None] | None = None) -> TlogScan:
+    """Frame a whole log (see the module docstring for what counts as what)."""
+    out = TlogScan(size=len(data))
+    recs, bad = out.records, out.bad_crc
+    n = len(data)
+    i = 0
+    prev_ts = None
+    next_report = n // 20
+    while i < n:
+        if progress is not None and i >= next_report:
+            progress(i / n)
+            next_report += n // 20
+        r = _frame_at(data, i + 8, n) if n - i > 8 else "partial"
+        if r == "partial":
+            j = _resync(data, i, n)
+            if j >= n:  # nothing valid after it: an incomplete last record
+                out.partial_tail = n - i
+                break
+            out.damaged.append(DamagedRegion(i, j - i, "truncated record"))
+            i = j
+            continue
+        if r is not None:
+            end, msgid, sysid, comp, status = r
+            if status == OK:
+                consistent = True
+            else:  # a whole packet with a stale CRC, unless a valid record starts inside it (damage)
+                consistent = (end == n or n - end < 20 or data[end + 8] in (V1, V2)) and _resync(data, i, n) >= end
+            if consistent:
+                ts = int.from_bytes(data[i : i + 8], "big")
+                if prev_ts is not None and abs(ts - prev_ts) > _MAX_GAP_US:
+                    out.damaged.append(DamagedRegion(i, 8, "implausible timestamp (the previous one is used)"))
+                    ts = prev_ts
+                prev_ts = ts
+                if status == BAD_CRC:
+                    bad[msgid] = bad.get(msgid, 0) + 1
+                else:
+                    recs.append((ts, i + 8, end, msgid, sysid, comp, status))
+                i = end
+                continue
+        j = _resync(data, i, n)
+        reason = "no MAVLink packet here" if r is None else "packet with a bad CRC and broken framing"
+        if j >= n and n - i < 300 and r is None and data[i + 8 : i + 9] in (b"\xfe", b"\xfd"):
+            out.partial_tail = n - i
+            break
+        out.damaged.append(DamagedRegion(i, j - i, reason))
+        i = j
+    if progress is not None:
+        progress(1.0)
+    return out
+
+
+class TlogFile:
+    """One log, framed; decodes records on demand."""
+
+    def __init__(self, path: str | Path, progress: Callable[[float], None] | None = None) -> None:
+        self.path = str(path)
+        try:
+            self.data = Path(path).read_bytes()
+        except OSError as e:
+            raise LogError(f"{path}: cannot read: {e.strerror or e}") from None
+        if not self.data:
+            raise LogError(f"{path}: empty file (0 bytes), no MAVLink records")
+        self.scan = scan(self.data, progress)
+        if not self.scan.records:
+            raise LogError(f"{path}: no valid MAVLink records in {len(self.data)} bytes (not a telemetry log?)")
+        self._parser = dialect.MAVLink(None)
+        self._parser.robust_parsing = True
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for r in self.scan.records:
+            cls = dialect.mavlink_map.get(r[3])
+            name = cls.msgname if cls is not None else f"UNKNOWN_{r[3]}"
+            out[name] = out.get(name, 0) + 1
+        return dict(sorted(out.items()))
+
+    def decode(self, rec):
+        """One record → message (a fast record or a pymavlink message), None if unknown."""
+        _, a, b, msgid, _, _, status = rec
+        if status != OK:
+            return None
+        frame = self.data[a:b]
+        c = codec_for(msgid, dialect)
+        if c is not None:
+            if frame[0] == V2:
+                return c.unpack(frame[10 : 10 + frame[1]], frame)
+            return c.unpack(frame[6 : 6 + frame[1]], frame)
+        return self._parser.decode(bytearray(frame))
+
+    def messages(self, ids: set[int], system: int | None = None) -> Iterator[tuple[int, object]]:
+        """(tlog timestamp µs, message) for the records of these ids, in log order."""
+        for rec in self.scan.records:
+            if rec[3] in ids and (system is None or rec[4] == system):
+                m = self.decode(rec)
+                if m is not None:
+                    yield rec[0], m
+
+
+M = dialect
+_STATE_IDS = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+              M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+              M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}  # fmt: skip
+_MOTOR_IDS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+              M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS}  # fmt: skip
+_EVENT_IDS = {M.MAVLINK_MSG_ID_STATUSTEXT, M.MAVLINK_MSG_ID_HEARTBEAT}
+
+
+def detect_vehicle(log: TlogFile) -> VehicleInfo:
+    """The vehicle is the most frequent autopilot heartbeat that is not a ground station,
+    companion or payload; a log without one (a simulator API session) is attributed to
+    whoever sent the state."""
+    tally: dict[tuple[int, int], list] = {}
+    for _, hb in log.messages({M.MAVLINK_MSG_ID_HEARTBEAT}):
+        if hb.type in _NOT_VEHICLE or hb.autopilot == 8:
+            continue
+        key = (hb.get_srcSystem(), hb.get_srcComponent())
+        tally.setdefault(key, [0, hb])[0] += 1
+    if tally:
+        (sysid, comp), (_, hb) = max(tally.items(), key=lambda kv: kv[1][0])
+        return VehicleInfo(sysid, comp, hb.type, hb.autopilot, _TYPE_NAMES.get(hb.type, f"MAV_TYPE {hb.type}"),
+                           _AUTOPILOT_NAMES.get(hb.autopilot, f"MAV_AUTOPILOT {hb.autopilot}"))  # fmt: skip
+    senders: dict[tuple[int, int], int] = {}
+    for r in log.scan.records:
+        if r[3] in _STATE_IDS:
+            senders[(r[4], r[5])] = senders.get((r[4], r[5]), 0) + 1
+    if not senders:
+        return VehicleInfo()
+    sysid, comp = max(senders, key=senders.get)
+    return VehicleInfo(sysid, comp, None, None, "simulated (no autopilot heartbeat)", "none")
+
+
+def _mode_text(hb) -> str:
+    try:
+        return mavutil.mode_string_v10(hb)
+    except Exception:  # an unknown autopilot/type pair
+        return f"custom mode {hb.custom_mode}"
+
+
+def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None) -> tuple[FlightLog, TlogFile]:
+    """A tlog → FlightLog (state through the one state path, motors, events, damage)."""
+    log = TlogFile(path, None if progress is None else (lambda f: progress(0.6 * f)))
+    veh = detect_vehicle(log)
+    counts = log.counts()
+    sysid = veh.system
+    # state: the simulator API's batches (closed by HIL_STATE_QUATERNION), else autopilot telemetry
+    if counts.get("HIL_STATE_QUATERNION", 0) > 0:
+        adapter = StateAdapter()
+    else:
+        local = counts.get("LOCAL_POSITION_NED", 0) >= 0.5 * counts.get("GLOBAL_POSITION_INT", 0)
+        adapter = TelemetryAdapter("local" if local or not counts.get("GLOBAL_POSITION_INT") else "global")
+    rows: dict[int, tuple] = {}
+    offset_us = None  # vehicle clock − tlog clock, from the latest vehicle-timed message
+    motors: dict[str, list] = {}
+    events: list[tuple[int, str]] = []
+    prev_mode = prev_armed = None
+    wanted = _STATE_IDS | _MOTOR_IDS | _EVENT_IDS
+    n_rec = len(log.scan.records)
+    for k, (ts, msg) in enumerate(log.messages(wanted)):
+        if progress is not None and k % 20000 == 0:
+            progress(0.6 + 0.35 * k / n_rec)
+        kind = msg.get_type()
+        src = msg.get_srcSystem()
+        if kind == "HEARTBEAT":
+            if (src, msg.get_srcComponent()) != (veh.system, veh.component):
+                continue
+            if offset_us is None:
+                continue
+            armed = bool(msg.base_mode & 128)
+            mode = _mode_text(msg)
+            if armed != prev_armed:
+                events.append((ts + offset_us, "armed" if armed else "disarmed"))
+                prev_armed = armed
+            if mode != prev_mode:
+                events.append((ts + offset_us, f"mode {mode}"))
+                prev_mode = mode
+            continue
+        if kind == "STATUSTEXT":
+            if offset_us is not None:
+                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+                events.append((ts + offset_us, text))
+            continue
+        if sysid is not None and src != sysid:
+            continue
+        if kind in ("HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS"):
+            us = msg.time_usec
+            offset_us = us - ts
+            if kind == "HIL_ACTUATOR_CONTROLS":
+                vals = list(msg.controls[:4])
+            elif kind == "SERVO_OUTPUT_RAW":
+                vals = [msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw]
+            else:
+                vals = list(msg.actuator[:4])
+            motors.setdefault(kind, []).append((us, vals))
+            continue
+        fields = adapter.feed(msg)
+        if kind != "HIL_STATE_QUATERNION":
+            offset_us = msg.time_boot_ms * 1000 - ts
+        else:
+            offset_us = msg.time_usec - ts
+        if fields is not None:
+            rows[fields.time_usec] = fields  # one state per vehicle time (telemetry repeats it)
+    flight = FlightLog(str(path), "tlog", veh, None, None, counts=counts, damaged=log.scan.damaged,
+                       bad_crc=dict(log.scan.bad_crc), partial_tail=log.scan.partial_tail)  # fmt: skip
+    if rows:
+        times = sorted(rows)
+        states = [decode_state(rows[u]) for u in times]
+        t0 = times[0]
+        flight.state = StateSeries(
+            (np.array(times, dtype=float) - t0) * 1e-6,
+            np.array([s.p for s in states]), np.array([s.v for s in states]),
+            np.array([s.q for s in states]), np.array([s.omega for s in states]),
+        )  # fmt: skip
+        flight.duration_s = float(flight.state.t[-1])
+        first_ts = next(r[0] for r in log.scan.records)
+        flight.t0_unix = first_ts * 1e-6
+    else:
+        t0 = 0
+        flight.warnings.append("no vehicle state (LOCAL_POSITION_NED/GLOBAL_POSITION_INT with ATTITUDE*) in the log")
+    if motors:
+        kind = max(motors, key=lambda k: len(motors[k]))
+        ser = motors[kind]
+        raw = np.array([v for _, v in ser], dtype=float)
+        t = (np.array([u for u, _ in ser], dtype=float) - t0) * 1e-6
+        if kind == "SERVO_OUTPUT_RAW" or np.nanmax(raw) > 2.0:
+            u = np.clip((raw - 1000.0) / 1000.0, 0.0, 1.0)
+            source = f"{kind} (PWM, normalized as 1000-2000 µs)"
+        else:
+            u = np.clip(raw, 0.0, 1.0)
+            source = f"{kind} (normalized 0..1)"
+        flight.motors = MotorSeries(t, u, raw, source)
+    flight.events = sorted(((u - t0) * 1e-6, text) for u, text in events)
+    for d in flight.damaged:
+        flight.warnings.append(f"damaged region at byte {d.offset} ({d.length} bytes): {d.reason}")
+    for mid, c in sorted(flight.bad_crc.items()):
+        cls = dialect.mavlink_map.get(mid)
+        flight.warnings.append(f"{c} packets of message id {mid} ({cls.msgname if cls else '?'}) fail their CRC "
+                               "(a changed message definition?); skipped")  # fmt: skip
+    if flight.partial_tail:
+        flight.warnings.append(f"incomplete last record: {flight.partial_tail} bytes at byte "
+                               f"{len(log.data) - flight.partial_tail}")  # fmt: skip
+    if progress is not None:
+        progress(1.0)
+    return flight, log

@@ -1,0 +1,382 @@
+"""Replay: a recorded flight (tlog or ULog) through the passive estimator, the APF planner
+and, for this companion's own sessions, a deterministic re-run of the controller.
+
+Pure orchestration over the readers and the math modules; the CLI prints and writes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.adapter import StateAdapter
+from companion.controller import Controller
+from companion.direct import sidecar_path
+from companion.estimation.passive import PassiveEstimate, estimate_absolute, estimate_relative
+from companion.logs.flightlog import FlightLog, StateSeries
+from companion.logs.tlog_reader import LogError, TlogFile, dialect, read_tlog
+from companion.mission.model import Mission
+from companion.mission.schema import ConfigError, load_mission
+from companion.reference import ReferenceGenerator
+from companion.state import TargetState
+from companion.wire import decode_state, encode_commands, f32
+
+COMPANION_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: what this companion sends as
+ESTIMATORS = ("auto", "adaptive", "passive", "relative")
+# thrust-curve exponent where no vehicle model says: ArduPilot's MOT_THST_EXPO and PX4's
+# THR_MDL_FAC defaults
+_DEFAULT_EXPO = {"ArduPilot": 0.65, "PX4": 0.0}
+
+
+@dataclass
+class PlannerReplay:
+    """The APF planner run along the recorded path (its virtual mass leashed to it)."""
+
+    t: np.ndarray
+    p_ref: np.ndarray  # (N, 3) reference positions p_d the planner would have commanded
+    trapped: np.ndarray  # (N,) bool
+    clearance: np.ndarray  # (N, n_obstacles) surface clearance of the recorded path (inf above the top)
+    collisions: list[dict] = field(default_factory=list)  # where the recorded flight was inside r_c
+    goal: str = ""
+
+
+@dataclass
+class RerunResult:
+    """Re-running this companion's controller on the recorded inputs."""
+
+    t: np.ndarray
+    rho_hat: np.ndarray  # (N, 4)
+    u: np.ndarray  # (N, 4) normalized commands
+    z3: np.ndarray  # (N,) |p − p_d|
+    z4: np.ndarray  # (N,) |z4|
+    actuator_compared: int = 0
+    actuator_mismatches: int = 0
+    actuator_max_abs_diff: float = 0.0
+    rho_compared: int = 0
+    rho_mismatches: int = 0
+    rho_max_abs_diff: float = 0.0
+
+    @property
+    def identical(self) -> bool:
+        return self.actuator_compared > 0 and self.actuator_mismatches == 0 and self.rho_mismatches == 0
+
+
+@dataclass
+class ReplayResult:
+    log: FlightLog
+    mission: Mission | None
+    mission_note: str
+    estimate: PassiveEstimate | None  # the passive estimate chosen (absolute or relative)
+    relative: PassiveEstimate | None
+    planner: PlannerReplay | None
+    rerun: RerunResult | None
+    estimator_note: str
+    by_sender: dict[str, int] = field(default_factory=dict)
+
+
+def _find_mission(path: Path, mission_path: str | None) -> tuple[Mission | None, str, dict]:
+    """The mission given, else the one the session's sidecar names."""
+    meta = {}
+    side = sidecar_path(path)
+    if side.is_file():
+        try:
+            meta = json.loads(side.read_text())
+        except (OSError, ValueError):
+            meta = {}
+    src = mission_path or meta.get("mission")
+    if not src:
+        return None, "no mission: no vehicle model, no obstacles (relative estimate only)", meta
+    try:
+        ms = load_mission(src)
+    except ConfigError as e:
+        if mission_path:
+            raise
+        return None, f"the session's mission {src} no longer loads ({e}); relative estimate only", meta
+    how = "given" if mission_path else f"from the session record {side.name}"
+    return ms.variant(meta.get("variant", "improved")), f"mission {ms.name} ({src}, {how})", meta
+
+
+def planner_along(state: StateSeries, ms: Mission, aligned: bool, lookahead_s: float = 2.0) -> PlannerReplay:
+    """Run the reference generator on the recorded state. The goal is the mission's target
+    where the log is on the mission's clock (this companion's sessions), else the
+    recorded path `lookahead_s` ahead."""
+    P, C = ms.vehicle, ms.controller
+    gen = ReferenceGenerator(P.m, P.K, P.g, ms.obstacles, C.apf, C.repulsion_form, C.limits, C.leash_m)
+    f_tot = Controller(P, C, ms.obstacles).f_total_max()
+    t, p, v = state.t, state.p, state.v
+    n = len(t)
+    p_ref = np.empty((n, 3))
+    trapped = np.zeros(n, dtype=bool)
+    for k in range(n):
+        if aligned:
+            tg = ms.target.at(float(t[k]))
+        else:
+            j = min(int(np.searchsorted(t, t[k] + lookahead_s)), n - 1)
+            tg = TargetState(tuple(p[j]), tuple(v[j]), (0.0, 0.0, 0.0))
+        gen.force_update(tuple(p[k]), tuple(v[k]), tg.p, tg.v, tg.a, f_tot)
+        out = gen.output()
+        p_ref[k] = out.p_d
+        trapped[k] = out.trapped
+        if k + 1 < n:
+            gen.propagate(float(t[k + 1] - t[k]))
+    clearance = np.full((n, len(ms.obstacles)), np.inf)
+    collisions = []
+    for i, ob in enumerate(ms.obstacles):
+        d = np.hypot(p[:, 0] - ob.x, p[:, 1] - ob.y) - ob.r_c
+        below = p[:, 2] < ob.z_o
+        clearance[below, i] = d[below]
+        inside = clearance[:, i] < 0.0
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            collisions.append({"obstacle": i + 1, "t_start_s": float(t[a]), "t_end_s": float(t[b - 1]),
+                               "min_clearance_m": float(clearance[a:b, i].min()),
+                               "position": [float(x) for x in p[a]]})  # fmt: skip
+    goal = "the mission's target path" if aligned else f"the recorded path {lookahead_s:g} s ahead"
+    return PlannerReplay(t, p_ref, trapped, clearance, collisions, goal)
+
+
+def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
+    """Feed a direct-mode session's recorded state messages, in their order, to a fresh
+    controller; compare its commands and ρ̂ with what the session sent."""
+    M = dialect
+    ids = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+           M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
+           M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT}  # fmt: skip
+    P, C = ms.vehicle, ms.controller
+    ctrl = Controller(P, C, ms.obstacles)
+    adapter = StateAdapter()
+    t, rho, u, z3, z4 = [], [], [], [], []
+    by_us: dict[int, list[float]] = {}
+    rho_by_ms: dict[int, tuple] = {}
+    sent_u: dict[int, list[float]] = {}
+    sent_rho: dict[tuple[int, int], float] = {}
+    for _, msg in log.messages(ids):
+        comp = msg.get_srcComponent()
+        kind = msg.get_type()
+        if comp == COMPANION_COMPONENT:
+            if kind == "HIL_ACTUATOR_CONTROLS":
+                sent_u[msg.time_usec] = list(msg.controls[:4])
+            elif kind == "NAMED_VALUE_FLOAT":
+                name = msg.name if isinstance(msg.name, str) else msg.name.decode()
+                if name.startswith("RHO") and name[3:].isdigit():
+                    sent_rho[(msg.time_boot_ms, int(name[3:]) - 1)] = msg.value
+            continue
+        fields = adapter.feed(msg)
+        if fields is None:
+            continue
+        st = decode_state(fields)
+        step = ctrl.update(st, ms.target.at(st.t))
+        cmd = encode_commands(step.f, P)
+        by_us[fields.time_usec] = cmd
+        rho_by_ms[fields.time_usec // 1000] = step.ftc.rho_hat
+        t.append(st.t)
+        rho.append(step.ftc.rho_hat)
+        u.append(cmd)
+        z3.append(math.dist(st.p, step.ref.p_d))
+        z4.append(math.sqrt(sum(x * x for x in step.ftc.z4)))
+    if not sent_u or not t:
+        return None
+    r = RerunResult(np.array(t), np.array(rho), np.array(u), np.array(z3), np.array(z4))
+    for us, rec in sent_u.items():
+        mine = by_us.get(us)
+        if mine is None:
+            continue
+        r.actuator_compared += 1
+        diff = max(abs(a - b) for a, b in zip(mine, rec))
+        r.actuator_max_abs_diff = max(r.actuator_max_abs_diff, diff)
+        r.actuator_mismatches += diff != 0.0
+    for (ms_, i), val in sent_rho.items():
+        mine = rho_by_ms.get(ms_)
+        if mine is None:
+            continue
+        r.rho_compared += 1
+        diff = abs(f32([mine[i]])[0] - val)  # NAMED_VALUE_FLOAT carries float32
+        r.rho_max_abs_diff = max(r.rho_max_abs_diff, diff)
+        r.rho_mismatches += diff != 0.0
+    return r
+
+
+def replay(path: str | Path, mission_path: str | None = None, estimator: str = "auto",
+           progress: Callable[[float], None] | None = None) -> ReplayResult:  # fmt: skip
+    """Everything `companion replay` reports, for one log."""
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator {estimator!r}: one of {', '.join(ESTIMATORS)}")
+    path = Path(path)
+    if not path.exists():
+        raise LogError(f"{path}: no such file")
+    ms, mission_note, meta = _find_mission(path, mission_path)
+    tfile = None
+    if path.suffix.lower() == ".ulg":
+        from companion.logs.ulog_reader import read_ulog
+
+        try:
+            log = read_ulog(path, progress)
+        except ValueError as e:
+            raise LogError(str(e)) from None
+    else:
+        log, tfile = read_tlog(path, progress)
+    by_sender: dict[str, int] = {}
+    if tfile is not None:
+        for r in tfile.scan.records:
+            key = f"{r[4]}/{r[5]}"
+            by_sender[key] = by_sender.get(key, 0) + 1
+    own = tfile is not None and log.counts.get("HIL_ACTUATOR_CONTROLS", 0) > 0
+    rerun = None
+    notes = []
+    if own and ms is not None and estimator in ("auto", "adaptive"):
+        rerun = rerun_session(tfile, ms)
+        if rerun is not None:
+            notes.append(f"adaptive law: re-ran this companion's controller on {len(rerun.t)} recorded states")
+    if estimator == "adaptive" and rerun is None:
+        notes.append("adaptive re-run not possible (needs this companion's direct-mode log and its mission)")
+    est = rel = None
+    if log.motors is not None:
+        expo = ms.vehicle.thrust_curve_k if ms is not None else _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5)
+        rel = estimate_relative(log.motors, log.state, thrust_curve_k=expo)
+        if ms is not None and log.state is not None and estimator != "relative":
+            est = estimate_absolute(log.state, log.motors, ms.vehicle)
+        else:
+            est = rel
+        notes.append(f"passive estimator, {est.note}")
+    else:
+        notes.append("no motor outputs in the log: no passive estimate")
+    planner = None
+    if ms is not None and log.state is not None and len(log.state) > 1:
+        aligned = own or bool(meta)
+        planner = planner_along(log.state, ms, aligned)
+    return ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender)
+
+
+def summary(r: ReplayResult) -> dict:
+    """The JSON a replay writes (and prints in short)."""
+    L = r.log
+    out: dict = {
+        "log": L.path, "format": L.format, "duration_s": round(L.duration_s, 3),
+        "vehicle": {"system": L.vehicle.system, "component": L.vehicle.component, "type": L.vehicle.type_name,
+                    "mav_type": L.vehicle.mav_type, "autopilot": L.vehicle.autopilot_name},
+        "messages": L.counts, "valid_messages": L.valid_messages,
+        "bad_crc_packets": {str(k): v for k, v in L.bad_crc.items()},
+        "damaged_regions": [{"offset": d.offset, "length": d.length, "reason": d.reason} for d in L.damaged],
+        "partial_tail_bytes": L.partial_tail, "warnings": L.warnings, "events": L.events[:1000],
+        "mission": r.mission_note, "estimator": r.estimator_note, "by_sender": r.by_sender,
+    }  # fmt: skip
+    for key, e in (("estimate", r.estimate), ("relative", r.relative)):
+        if e is None:
+            continue
+        tail = e.rho[len(e.rho) * 2 // 3 :]
+        med = np.nanmedian(tail, axis=0) if np.isfinite(tail).any() else np.full(e.rho.shape[1], np.nan)
+        w = e.weakest()
+        out[key] = {"mode": e.mode, "note": e.note, "median_last_third": [None if np.isnan(x) else round(float(x), 4)
+                                                                           for x in med],
+                    "weakest_motor": None if w is None else w + 1}  # fmt: skip
+    if r.planner is not None:
+        pl = r.planner
+        mins = [float(np.min(pl.clearance[:, i])) if len(pl.t) else None for i in range(pl.clearance.shape[1])]
+        out["planner"] = {"goal": pl.goal, "collisions": pl.collisions,
+                          "min_surface_clearance_m": [None if (m is None or math.isinf(m)) else round(m, 4)
+                                                      for m in mins],
+                          "trapped_s": round(float(np.sum(np.diff(pl.t, append=pl.t[-1])[pl.trapped])), 3)}  # fmt: skip
+    if r.rerun is not None:
+        rr = r.rerun
+        out["rerun"] = {"states": len(rr.t), "actuator_compared": rr.actuator_compared,
+                        "actuator_mismatches": rr.actuator_mismatches,
+                        "actuator_max_abs_diff": rr.actuator_max_abs_diff, "rho_compared": rr.rho_compared,
+                        "rho_mismatches": rr.rho_mismatches, "rho_max_abs_diff": rr.rho_max_abs_diff,
+                        "identical": rr.identical,
+                        "rho_hat_final": [round(float(x), 6) for x in rr.rho_hat[-1]]}  # fmt: skip
+    return out
+
+
+def write_csv(r: ReplayResult, path: str | Path) -> Path:
+    """One row per state sample: state, estimate held at that time, planner reference."""
+    s = r.log.state
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if s is None:
+        path.write_text("t_s\n")
+        return path
+    cols = {"t_s": s.t}
+    for i, a in enumerate("xyz"):
+        cols[f"p_{a}_m"] = s.p[:, i]
+    for i, a in enumerate("xyz"):
+        cols[f"v_{a}_mps"] = s.v[:, i]
+    for i, a in enumerate("wxyz"):
+        cols[f"q_{a}"] = s.q[:, i]
+    if r.estimate is not None and len(r.estimate.t):
+        idx = np.clip(np.searchsorted(r.estimate.t, s.t, side="right") - 1, 0, len(r.estimate.t) - 1)
+        for i in range(r.estimate.rho.shape[1]):
+            cols[f"rho_{r.estimate.mode}_{i + 1}"] = r.estimate.rho[idx, i]
+    if r.planner is not None:
+        for i, a in enumerate("xyz"):
+            cols[f"p_ref_{a}_m"] = r.planner.p_ref[:, i]
+        for i in range(r.planner.clearance.shape[1]):
+            cols[f"clearance_{i + 1}_m"] = r.planner.clearance[:, i]
+    data = np.column_stack(list(cols.values()))
+    np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.9g")
+    return path
+
+
+def report_data(r: ReplayResult, metrics: dict | None = None, title: str | None = None):
+    """The report page's data for a replay (the best ρ estimate available: the re-run's
+    adaptive law, else the passive one)."""
+    from companion.report import Obstacle, ReportData
+
+    L, ms = r.log, r.mission
+    s = L.state
+    t = s.t if s is not None else np.zeros(0)
+    p = s.p if s is not None else np.zeros((0, 3))
+    d = ReportData(title or f"{Path(L.path).name} · {L.vehicle.type_name}, {L.vehicle.autopilot_name}", L.path, t, p)
+    d.warnings = list(L.warnings)
+    if ms is not None:
+        d.obstacles = [Obstacle(o.x, o.y, o.r_c, o.z_o) for o in ms.obstacles]
+        d.fault_windows = [(w.start_s, min(w.end_s, L.duration_s)) for w in ms.faults.windows]
+    aligned = r.planner is not None and r.planner.goal.startswith("the mission")
+    if r.planner is not None:
+        d.p_ref = r.planner.p_ref
+        d.z3 = np.linalg.norm(p - r.planner.p_ref, axis=1)
+    if aligned and len(t):
+        d.p_target = np.array([ms.target.at(float(x)).p for x in t])
+        d.z1 = np.linalg.norm(p - d.p_target, axis=1)
+    if r.rerun is not None:
+        d.rho_t, d.rho_hat, d.rho_label = r.rerun.t, r.rerun.rho_hat, "ρ̂ (adaptive law, re-run on the recorded inputs)"
+        d.z4 = np.interp(t, r.rerun.t, r.rerun.z4) if len(t) else None
+    elif r.estimate is not None:
+        e = r.estimate
+        d.rho_t, d.rho_hat = e.t, e.rho
+        d.rho_label = "ρ̂ (passive, absolute)" if e.mode == "absolute" else "relative effectiveness (passive)"
+    if d.rho_t is not None and ms is not None and aligned:
+        d.rho_true = np.array([ms.faults.rho(float(x)) for x in d.rho_t])
+    if L.motors is not None:
+        d.motor_t, d.motor_u, d.motor_label = L.motors.t, L.motors.u, f"motor command (0..1) from {L.motors.source}"
+    d.events = list(L.events)
+    if r.planner is not None:
+        for c in r.planner.collisions:
+            d.events.append((c["t_start_s"], f"collision: inside obstacle {c['obstacle']} (r_c)"))
+    d.events.sort()
+    link = {"messages by type": L.counts, "messages by sender (system/component)": r.by_sender,
+            "damage": {"bad-CRC packets": sum(L.bad_crc.values()), "damaged regions": len(L.damaged),
+                       "incomplete last record (bytes)": L.partial_tail}}  # fmt: skip
+    d.link = link
+    m = {"duration (s)": L.duration_s, "valid messages": L.valid_messages, "estimator": r.estimator_note,
+         "mission": r.mission_note}  # fmt: skip
+    sm = summary(r)
+    for key in ("estimate", "relative"):
+        if key in sm:
+            m[f"{key}: median of the last third"] = sm[key]["median_last_third"]
+            m[f"{key}: weakest motor"] = sm[key]["weakest_motor"]
+    if "planner" in sm:
+        m["planner: min surface clearance (m)"] = sm["planner"]["min_surface_clearance_m"]
+        m["planner: recorded path inside an obstacle"] = len(sm["planner"]["collisions"])
+    if "rerun" in sm:
+        m["re-run identical to the session"] = sm["rerun"]["identical"]
+    if metrics:
+        for k, v in metrics.items():
+            if k not in ("checks", "link", "fault_windows", "events"):
+                m[f"run: {k}"] = v
+    d.metrics = m
+    return d

@@ -218,3 +218,12 @@ def tesla_to_gauss(x: float) -> float:
 
 def gauss_to_tesla(x: float) -> float:
     return x / 1e4
+
+
+def mg_to_mps2(x: float) -> float:
+    """Accelerometer milli-g (SCALED_IMU) → m/s²."""
+    return x * G0 / 1000.0
+
+
+def mrad_to_rad(x: float) -> float:
+    return x / 1000.0

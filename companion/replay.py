@@ -264,6 +264,10 @@ def summary(r: ReplayResult) -> dict:
         "damaged_regions": [{"offset": d.offset, "length": d.length, "reason": d.reason} for d in L.damaged],
         "partial_tail_bytes": L.partial_tail, "warnings": L.warnings, "events": L.events[:1000],
         "mission": r.mission_note, "estimator": r.estimator_note, "by_sender": r.by_sender,
+        "state_samples": 0 if L.state is None else len(L.state),
+        "motors": None if L.motors is None else {"source": L.motors.source, "samples": len(L.motors.t)},
+        "imu": None if L.imu is None else {"source": L.imu.source,
+                                           "samples": len(L.imu.t)},
     }  # fmt: skip
     for key, e in (("estimate", r.estimate), ("relative", r.relative)):
         if e is None:

@@ -276,3 +276,30 @@ def test_progress_bar_on_a_terminal_only(monkeypatch):
     bar(0.5)
     bar.done()
     assert pipe.getvalue() == ""
+
+
+def test_imu_is_extracted_in_si_body_flu(ardu):
+    flight, _ = ardu
+    imu = flight.imu
+    assert imu is not None and imu.source.startswith("SCALED_IMU2") and len(imu.t) == 2852
+    g = np.median(np.linalg.norm(imu.accel, axis=1))
+    assert 9.5 < g < 10.1 and np.median(imu.accel[:, 2]) > 9.0  # at rest: +g along FLU z
+
+
+def test_mixed_mavlink_1_and_2_log_reads_every_record(small_log, session, tmp_path):
+    """ArduCopter's MAVLink 1 records interleaved with this companion's MAVLink 2 ones.
+    (pymavlink's own log reader loses a few of these: 196 BAD_DATA "bad prefix" here.)"""
+    _, v1 = small_log
+    v2 = TlogFile(session)
+    parts, expected = [], collections.Counter()
+    for a, b in zip(v1.scan.records[:3000], v2.scan.records[:3000]):
+        for rec, src in ((a, v1), (b, v2)):
+            parts.append(a[0].to_bytes(8, "big") + src.data[rec[1] : rec[2]])  # one clock for both
+            expected[src.decode(rec).get_type()] += 1
+    mixed = tmp_path / "mixed.tlog"
+    mixed.write_bytes(b"".join(parts))
+    got = TlogFile(mixed)
+    assert got.counts() == dict(sorted(expected.items()))
+    assert len(got.scan.records) == 6000 and not got.scan.damaged and not got.scan.bad_crc
+    versions = {got.data[r[1]] for r in got.scan.records}
+    assert versions == {0xFE, 0xFD}

@@ -48,6 +48,16 @@ class MotorSeries:
 
 
 @dataclass
+class ImuSeries:
+    """The IMU as logged (L samples): specific force and rates in body FLU."""
+
+    t: np.ndarray  # (L,) s
+    accel: np.ndarray  # (L, 3) specific force, m/s²
+    gyro: np.ndarray  # (L, 3) rad/s
+    source: str  # message/topic, e.g. "SCALED_IMU (mG, mrad/s)"
+
+
+@dataclass
 class DamagedRegion:
     offset: int  # byte offset in the file
     length: int  # bytes skipped
@@ -69,6 +79,7 @@ class FlightLog:
     t0_unix: float | None = None  # wall-clock time of t = 0, where the log says
     duration_s: float = 0.0
     warnings: list[str] = field(default_factory=list)
+    imu: ImuSeries | None = None
 
     @property
     def valid_messages(self) -> int:

@@ -23,8 +23,16 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import all as dialect  # noqa: E402
 
+from companion import frames  # noqa: E402
 from companion.adapter import StateAdapter, TelemetryAdapter  # noqa: E402
-from companion.logs.flightlog import DamagedRegion, FlightLog, MotorSeries, StateSeries, VehicleInfo  # noqa: E402
+from companion.logs.flightlog import (  # noqa: E402
+    DamagedRegion,
+    FlightLog,
+    ImuSeries,
+    MotorSeries,
+    StateSeries,
+    VehicleInfo,
+)
 from companion.mavfast import codec_for  # noqa: E402
 from companion.wire import decode_state  # noqa: E402
 
@@ -207,6 +215,20 @@ _STATE_IDS = {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSIT
 _MOTOR_IDS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
               M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS}  # fmt: skip
 _EVENT_IDS = {M.MAVLINK_MSG_ID_STATUSTEXT, M.MAVLINK_MSG_ID_HEARTBEAT}
+# IMU messages in order of preference, and whether they carry SI units (else mG, mrad/s)
+_IMU = {"HIGHRES_IMU": True, "HIL_SENSOR": True, "SCALED_IMU": False, "SCALED_IMU2": False, "RAW_IMU": False}
+_IMU_IDS = {M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_HIL_SENSOR, M.MAVLINK_MSG_ID_SCALED_IMU,
+            M.MAVLINK_MSG_ID_SCALED_IMU2, M.MAVLINK_MSG_ID_RAW_IMU}  # fmt: skip
+
+
+def _imu_sample(msg, si: bool) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(specific force, rates), body FLU, SI."""
+    a = (msg.xacc, msg.yacc, msg.zacc)
+    w = (msg.xgyro, msg.ygyro, msg.zgyro)
+    if not si:
+        a = tuple(frames.mg_to_mps2(x) for x in a)
+        w = tuple(frames.mrad_to_rad(x) for x in w)
+    return frames.frd_to_flu(a), frames.frd_to_flu(w)
 
 
 def detect_vehicle(log: TlogFile) -> VehicleInfo:
@@ -257,7 +279,9 @@ def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None)
     motors: dict[str, list] = {}
     events: list[tuple[int, str]] = []
     prev_mode = prev_armed = None
-    wanted = _STATE_IDS | _MOTOR_IDS | _EVENT_IDS
+    wanted = _STATE_IDS | _MOTOR_IDS | _EVENT_IDS | _IMU_IDS
+    imu_kind = next((k for k in _IMU if counts.get(k)), None)
+    imu: list = []
     n_rec = len(log.scan.records)
     for k, (ts, msg) in enumerate(log.messages(wanted)):
         if progress is not None and k % 20000 == 0:
@@ -284,6 +308,11 @@ def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None)
                 events.append((ts + offset_us, text))
             continue
         if sysid is not None and src != sysid:
+            continue
+        if kind in _IMU:
+            if kind == imu_kind:
+                us = msg.time_usec if hasattr(msg, "time_usec") else msg.time_boot_ms * 1000
+                imu.append((us, *_imu_sample(msg, _IMU[kind])))
             continue
         if kind in ("HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS"):
             us = msg.time_usec
@@ -332,6 +361,11 @@ def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None)
             u = np.clip(raw, 0.0, 1.0)
             source = f"{kind} (normalized 0..1)"
         flight.motors = MotorSeries(t, u, raw, source)
+    if imu:
+        units = "m/s², rad/s" if _IMU[imu_kind] else "mG, mrad/s"
+        flight.imu = ImuSeries((np.array([x[0] for x in imu], dtype=float) - t0) * 1e-6,
+                               np.array([x[1] for x in imu]), np.array([x[2] for x in imu]),
+                               f"{imu_kind} ({units}, body FRD as logged; kept in FLU, SI)")  # fmt: skip
     flight.events = sorted(((u - t0) * 1e-6, text) for u, text in events)
     for d in flight.damaged:
         flight.warnings.append(f"damaged region at byte {d.offset} ({d.length} bytes): {d.reason}")

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.adapter import StateAdapter
 from companion.controller import Controller
+from companion.failsafe import FailsafeConfig, failsafe_thrusts
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.mission.runner import log_row
@@ -41,6 +43,7 @@ class DirectResult:
     wall_time_s: float = 0.0
     link: dict = field(default_factory=dict)
     completed: bool = False
+    failsafes: int = 0
 
 
 def sidecar_path(tlog_path: str | Path) -> Path:
@@ -69,6 +72,8 @@ def run_direct(
     gcs: tuple[str, int] | None = None,
     state_timeout_s: float = 5.0,
     progress=None,
+    failsafe: FailsafeConfig | None = None,
+    signing_key: bytes | None = None,
 ) -> DirectResult:
     """Fly `mission` (the controller side) against the simulator at `sim` until its duration."""
     ms = mission.variant(variant)
@@ -80,6 +85,9 @@ def run_direct(
     link.spin_s = 0.002
     link.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                                mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # fmt: skip
+    link.allowed = {(1, 1)}  # state only from the simulator (sim-bridge is system 1, component 1)
+    if signing_key is not None:
+        link.setup_signing(signing_key)
     # the GCS output; without a GCS its messages still go to the tlog, so a replay finds ρ̂
     out = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, peer=gcs, tlog=tlog) if gcs or tlog else None
     if out is not None:
@@ -102,24 +110,49 @@ def run_direct(
     end_us = int(round(ms.duration_s * 1e6))
     next_progress = 1_000_000
     shown = 0
+    fs_cfg = failsafe or FailsafeConfig()
+    last_state_wall = perf()
+    failsafe_since: float | None = None
+    next_resend = 0.0
+    last_us = 0
+    lift = P.m * P.g  # the last hover lift Σ ρ̂_i f_i, for the failsafe
+    rho_last = [1.0, 1.0, 1.0, 1.0]
+    nonfinite = 0
     try:
         while True:
-            msgs = link.recv(state_timeout_s)
-            if not msgs:
-                if out is not None:
-                    out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
-                raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
+            now = perf()
+            if failsafe_since is None:
+                wait = last_state_wall + fs_cfg.link_timeout_s - now
+            else:
+                wait = next_resend - now
+            msgs = link.recv(max(wait, 0.0005))
+            got = False
             for msg in msgs:
                 fields = adapter.feed(msg)
                 if fields is None:
                     continue
+                got = True
+                last_state_wall = perf()
+                if failsafe_since is not None:
+                    text = f"failsafe cleared: state back after {last_state_wall - failsafe_since:.2f} s"
+                    res.events.append((fields.time_usec * 1e-6, text))
+                    if out is not None:
+                        out.send(_statustext(mavlink.MAV_SEVERITY_NOTICE, text))
+                    failsafe_since = None
                 st = decode_state(fields)
                 target = ms.target.at(st.t)
                 t0 = perf()
                 step = ctrl.update(st, target)
                 tick_s = perf() - t0
-                u = encode_commands(step.f, P)
-                us = fields.time_usec
+                f_out = step.f
+                if not all(math.isfinite(x) for x in f_out):  # never reaches the motors
+                    nonfinite += 1
+                    f_out = failsafe_thrusts(lift, rho_last, P.f_max, 0.0, fs_cfg)
+                else:
+                    rho_last = list(step.ftc.rho_hat)
+                    lift = sum(r * f for r, f in zip(rho_last, f_out))
+                u = encode_commands(f_out, P)
+                us = last_us = fields.time_usec
                 if us < end_us:
                     link.send(mavlink.MAVLink_hil_actuator_controls_message(
                         us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
@@ -170,9 +203,37 @@ def run_direct(
                 if us >= end_us:
                     res.completed = True
                     return res
+            if got:
+                continue
+            now = perf()
+            lost = now - last_state_wall
+            if lost > state_timeout_s:
+                if out is not None:
+                    out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
+                raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
+            if lost > fs_cfg.link_timeout_s:
+                if failsafe_since is None:
+                    failsafe_since = now
+                    text = f"failsafe: no state for {fs_cfg.link_timeout_s:g} s, holding level, then descending"
+                    res.events.append((last_us * 1e-6, text))
+                    res.failsafes += 1
+                    if out is not None:
+                        out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, text))
+                if now >= next_resend and last_us < end_us:
+                    # stamped with the last state's time: a lockstep simulator still waits for it
+                    f_fs = failsafe_thrusts(lift, rho_last, P.f_max, now - failsafe_since, fs_cfg)
+                    link.send(mavlink.MAVLink_hil_actuator_controls_message(
+                        last_us, encode_commands(f_fs, P) + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
+                    next_resend = now + fs_cfg.resend_s
     finally:
         res.wall_time_s = perf() - t_wall0
         res.reanchors = ctrl.ref.reanchor_count
+        for why, n in adapter.rejected.items():
+            link.stats.rejected_by[why] = link.stats.rejected_by.get(why, 0) + n
+            link.stats.rx_rejected += n
+        link.stats.rx_stale += adapter.stale
+        if nonfinite:
+            link.stats.rejected_by["controller output not finite (failsafe thrust sent)"] = nonfinite
         res.link = link.stats.as_dict()
         link.close()
         if out is not None:

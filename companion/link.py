@@ -10,22 +10,72 @@ import time
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
+import fastcrc  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from companion.mavfast import codec_for  # noqa: E402
 from companion.tlog import TlogWriter  # noqa: E402
 
+_crc = fastcrc.crc16.mcrf4xx
+
 
 @dataclass
 class LinkStats:
+    """What crossed a link, and every reason something that arrived was not used."""
+
     rx_packets: int = 0
     tx_packets: int = 0
-    rx_bad: int = 0  # undecodable bytes / bad CRC
+    rx_datagrams: int = 0
+    rx_bad: int = 0  # undecodable bytes, bad CRC, wrong length
+    rx_unknown: int = 0  # valid framing, message id not in the dialect
+    rx_foreign: int = 0  # from an address or system/component that is not the peer
+    rx_sig_rejected: int = 0  # unsigned, wrongly signed or replayed on a signing link
+    rx_rejected: int = 0  # decoded, but a value is NaN, infinite or out of range (see rejected_by)
+    rx_stale: int = 0  # older than what was already used (reordered or duplicated)
     rx_by_type: dict[str, int] = field(default_factory=dict)
+    rejected_by: dict[str, int] = field(default_factory=dict)
+
+    def reject(self, reason: str) -> None:
+        self.rx_rejected += 1
+        self.rejected_by[reason] = self.rejected_by.get(reason, 0) + 1
 
     def as_dict(self) -> dict:
-        return {"rx_packets": self.rx_packets, "tx_packets": self.tx_packets, "rx_bad": self.rx_bad,
+        return {"rx_packets": self.rx_packets, "tx_packets": self.tx_packets, "rx_datagrams": self.rx_datagrams,
+                "rx_bad": self.rx_bad, "rx_unknown": self.rx_unknown, "rx_foreign": self.rx_foreign,
+                "rx_sig_rejected": self.rx_sig_rejected, "rx_rejected": self.rx_rejected,
+                "rx_stale": self.rx_stale, "rejected_by": dict(sorted(self.rejected_by.items())),
                 "rx_by_type": dict(sorted(self.rx_by_type.items()))}  # fmt: skip
+
+
+class SigningError(ValueError):
+    """A signing key that cannot be used (one line, names the file)."""
+
+
+def load_signing_key(path: str | os.PathLike) -> bytes:
+    """A 32-byte MAVLink 2 secret key from a file only its owner can read: 64 hex digits,
+    or any passphrase (hashed with SHA-256, as MAVProxy's `signing setup` does)."""
+    import hashlib
+    import stat
+
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise SigningError(f"signing key {path}: cannot read: {e.strerror}") from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        mode = stat.S_IMODE(st.st_mode)
+        raise SigningError(f"signing key {path}: readable by others (mode {mode:04o}); chmod 600 it")
+    try:
+        text = open(path, "rb").read().strip()  # noqa: SIM115
+    except OSError as e:
+        raise SigningError(f"signing key {path}: cannot read: {e.strerror}") from None
+    if not text:
+        raise SigningError(f"signing key {path}: empty")
+    try:
+        if len(text) == 64:
+            return bytes.fromhex(text.decode())
+    except ValueError:
+        pass
+    return hashlib.sha256(text).digest()
 
 
 class UdpEndpoint:
@@ -51,6 +101,25 @@ class UdpEndpoint:
         self.spin_s = 0.0
         self._timeout: float | None = -1.0  # the socket's timeout as last set (-1: unknown)
         self.record_unsent = False
+        # who belongs: once the peer is known, datagrams from other addresses are dropped;
+        # messages from (system, component) pairs outside `allowed` are dropped (None: any)
+        self.lock_peer = True
+        self.allowed: set[tuple[int, int]] | None = None
+        self.signing = False
+        self.max_datagram = 16384
+        self._route_key = None
+        self._route: dict = {}
+
+    def setup_signing(self, key: bytes, link_id: int = 0) -> None:
+        """MAVLink 2 signing on this link: sign what is sent; accept only packets signed with
+        this key and newer than the last one seen from their stream (pymavlink's checks)."""
+        self.mav.signing.secret_key = key
+        self.mav.signing.link_id = link_id
+        self.mav.signing.sign_outgoing = True
+        self.mav.signing.allow_unsigned_callback = None
+        # pymavlink's initial timestamp: 10 µs units since 2015-01-01, from the wall clock
+        self.mav.signing.timestamp = max(self.mav.signing.timestamp, int((time.time() - 1420070400) * 1e5))
+        self.signing = True
 
     @property
     def port(self) -> int:
@@ -106,60 +175,162 @@ class UdpEndpoint:
                 data, addr = sock.recvfrom(65535)
             except (TimeoutError, BlockingIOError):
                 return []
+        stats = self.stats
+        stats.rx_datagrams += 1
         if self.peer is None:
-            self.peer = addr
+            out = self._ingest(data)
+            if out:  # the peer is whoever first sends a valid message from an allowed sender
+                self.peer = addr
+            return out
+        if self.lock_peer and addr != self.peer:
+            stats.rx_foreign += 1
+            return []
         return self._ingest(data)
 
     def _ingest(self, data: bytes) -> list:
-        """Frame, check, count and record one datagram, in arrival order. Whole unsigned
-        MAVLink 2 frames of `fast_ids` are parsed by the fast codec and of `skip_ids` only
-        CRC-checked; everything else (and anything not a clean run of frames) goes to
-        pymavlink."""
+        """Frame, check, count and record one datagram, in arrival order. A datagram stands
+        alone: it is split into MAVLink 1/2 frames at their magic bytes, junk between them
+        skipped and counted. Unsigned frames of `fast_ids` go to the fast codec, of
+        `skip_ids` are only CRC-checked; any other frame is CRC-checked here and decoded by
+        pymavlink (which also checks signatures on a signing link)."""
         out: list = []
         recorded: list[bytes] = []
         stats = self.stats
+        n = len(data)
+        if n > self.max_datagram:
+            stats.rx_bad += 1  # no MAVLink sender batches this much
+            return out
         by_type = stats.rx_by_type
-        fast_ids, skip_ids = self.fast_ids, self.skip_ids
-        plain = self.mav.signing.secret_key is None  # a signing link checks every frame in pymavlink
-        i, n = 0, len(data)
-        while plain and (fast_ids or skip_ids) and i + 12 <= n and data[i] == 0xFD and not data[i + 2] & 1:
-            size = 12 + data[i + 1]
-            if i + size > n:
-                break
-            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-            frame = data[i : i + size]
-            i += size
-            c = codec_for(msgid) if (msgid in fast_ids or msgid in skip_ids) else None
-            if c is None:
-                out += self._parse(frame, recorded)
-                continue
-            if msgid in fast_ids:
-                rec = c.parse(frame)
-                if rec is None:
+        key = (self.fast_ids, self.skip_ids)
+        if self._route_key != key:  # msgid → (codec, decode?) for the fast path
+            self._route = {m: (codec_for(m), m in key[0]) for m in key[0] | key[1] if codec_for(m) is not None}
+            self._route_key = key
+        route = self._route if not self.signing else {}
+        i = 0
+        while i < n:
+            b0 = data[i]
+            if b0 == 0xFD:
+                if i + 12 > n:
                     stats.rx_bad += 1
-                    continue
-                out.append(rec)
-            elif not c.check(frame):
+                    break
+                flags = data[i + 2]
+                size = 12 + data[i + 1] + (13 if flags & 1 else 0)
+                msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            elif b0 == 0xFE:
+                if i + 8 > n:
+                    stats.rx_bad += 1
+                    break
+                flags, size, msgid = 0, 8 + data[i + 1], data[i + 5]
+            else:
+                i = self._next_magic(data, i + 1)
                 stats.rx_bad += 1
                 continue
-            stats.rx_packets += 1
-            name = c.cls.msgname
-            by_type[name] = by_type.get(name, 0) + 1
-            recorded.append(frame)
-        if i < n:
-            out += self._parse(data[i:] if i else data, recorded)
+            if i + size > n or flags & 0xFE:
+                stats.rx_bad += 1
+                i = self._next_magic(data, i + 1)
+                continue
+            frame = data[i : i + size]
+            r = route.get(msgid) if b0 == 0xFD else None
+            if r is not None:
+                c, decode = r
+                if decode:
+                    rec = c.parse(frame)
+                    ok = rec is not None
+                else:
+                    rec, ok = None, c.check(frame)
+                if not ok:
+                    stats.rx_bad += 1
+                    i = self._next_magic(data, i + 1)  # the length may be what is wrong
+                    continue
+                if rec is not None:
+                    out.append(rec)
+                stats.rx_packets += 1
+                name = c.cls.msgname
+                by_type[name] = by_type.get(name, 0) + 1
+                recorded.append(frame)
+                i += size
+                continue
+            cls = mavlink.mavlink_map.get(msgid)
+            if cls is not None and not flags & 1:
+                hdr = 10 if b0 == 0xFD else 6
+                body_end = hdr + data[i + 1]
+                got = frame[body_end] | (frame[body_end + 1] << 8)
+                if _crc(bytes([cls.crc_extra]), _crc(frame[1:body_end], 0xFFFF)) != got:
+                    stats.rx_bad += 1
+                    i = self._next_magic(data, i + 1)
+                    continue
+            m = self._decode_one(frame, recorded)
+            if m is not None:
+                out.append(m)
+            i += size
         if self.tlog is not None and recorded:
             self.tlog.write_many(recorded)
+        allowed = self.allowed
+        if allowed is not None and out:
+            kept = [m for m in out if (m.get_srcSystem(), m.get_srcComponent()) in allowed]
+            stats.rx_foreign += len(out) - len(kept)
+            out = kept
         return out
+
+    @staticmethod
+    def _next_magic(data: bytes, start: int) -> int:
+        a, b = data.find(b"\xfd", start), data.find(b"\xfe", start)
+        if a < 0:
+            return b if b >= 0 else len(data)
+        return a if b < 0 or a < b else b
+
+    def _decode_one(self, frame: bytes, recorded: list[bytes]):
+        """One delimited frame through pymavlink (signature checks, unknown ids)."""
+        stats = self.stats
+        try:
+            msg = self.mav.decode(bytearray(frame))
+        except mavlink.MAVError as e:
+            if "signature" in str(e).lower():
+                stats.rx_sig_rejected += 1
+            else:
+                stats.rx_bad += 1
+            return None
+        except Exception:  # pymavlink fails in other ways on some malformed frames
+            stats.rx_bad += 1
+            return None
+        name = msg.get_type()
+        if name.startswith("UNKNOWN_"):
+            stats.rx_unknown += 1
+            recorded.append(frame)
+            return None
+        stats.rx_packets += 1
+        stats.rx_by_type[name] = stats.rx_by_type.get(name, 0) + 1
+        recorded.append(frame)
+        return msg
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1
+        mav.have_prefix_error = False
 
     def _parse(self, data: bytes, recorded: list[bytes]) -> list:
         out = []
         stats = self.stats
         by_type = stats.rx_by_type
-        for msg in self.mav.parse_buffer(data) or []:
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            self._reset_parser()
+            stats.rx_bad += 1
+            return out
+        for msg in msgs:
             name = msg.get_type()
             if name == "BAD_DATA":
-                stats.rx_bad += 1
+                if "signature" in str(getattr(msg, "reason", "")):
+                    stats.rx_sig_rejected += 1
+                else:
+                    stats.rx_bad += 1
+                continue
+            if name.startswith("UNKNOWN_"):
+                stats.rx_unknown += 1
+                recorded.append(msg.get_msgbuf())
                 continue
             stats.rx_packets += 1
             by_type[name] = by_type.get(name, 0) + 1
@@ -192,6 +363,10 @@ class TcpServerEndpoint(UdpEndpoint):
         self.stats = LinkStats()
         self.fast_ids = frozenset()
         self.skip_ids = frozenset()
+        self.record_unsent = False
+        self.lock_peer = True
+        self.allowed = None
+        self.signing = False
 
     @property
     def port(self) -> int:
@@ -218,9 +393,14 @@ class TcpServerEndpoint(UdpEndpoint):
         if not data:
             raise ConnectionError("the flight stack closed the connection")
         recorded: list[bytes] = []
+        self.stats.rx_datagrams += 1
         out = self._parse(data, recorded)  # a byte stream: pymavlink keeps partial frames
         if self.tlog is not None and recorded:
             self.tlog.write_many(recorded)
+        if self.allowed is not None and out:
+            kept = [m for m in out if (m.get_srcSystem(), m.get_srcComponent()) in self.allowed]
+            self.stats.rx_foreign += len(out) - len(kept)
+            out = kept
         return out
 
     def close(self) -> None:

@@ -10,6 +10,7 @@ armed bit (mode & 128). At the end it writes the truth log the mission runner sc
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +58,8 @@ class LockstepServer:
     def __init__(self, mission: Mission, port: int, host: str = "127.0.0.1", control_rate_hz: float | None = None,
                  peer_timeout_s: float = 10.0, step_timeout_s: float = 5.0, log=None,
                  gcs: tuple[str, int] | None = None, tcp: bool = False,
-                 speed: float | None = None) -> None:  # fmt: skip
+                 speed: float | None = None, allow: list[tuple[int, int]] | None = None,
+                 signing_key: bytes | None = None) -> None:  # fmt: skip
         self.mission = mission
         self.engine = SimEngine.for_rate(mission, control_rate_hz or mission.controller.ftc_rate_hz)
         self.link = TcpServerEndpoint(1, 1, bind=(host, port)) if tcp else UdpEndpoint(1, 1, bind=(host, port))
@@ -76,6 +78,11 @@ class LockstepServer:
         self.deadline_misses = 0
         self.miss_times: list[float] = []
         self._last_controls = None
+        self._last_usec = -1
+        if allow is not None:
+            self.link.allowed = set(allow)
+        if signing_key is not None:
+            self.link.setup_signing(signing_key)
 
     def _send_batch(self) -> None:
         eng, ms = self.engine, self.mission
@@ -100,6 +107,29 @@ class LockstepServer:
         self.truth.t.append(tr.t)
         self.truth.x.append(list(tr.p + tr.v + tr.q + tr.omega))
 
+    def _usable(self, msg) -> bool:
+        """An actuator message that may drive the motors: finite controls in range, not
+        older than the last one used. Anything else is counted and ignored."""
+        if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+            return False
+        stats = self.link.stats
+        try:
+            c = msg.controls[:4]
+            ok = len(c) == 4 and all(math.isfinite(x) and -0.01 <= x <= 1.01 for x in c)
+        except (TypeError, AttributeError):
+            ok = False
+        if not ok:
+            stats.reject("actuator controls not finite or outside [0, 1]")
+            return False
+        if msg.time_usec < self._last_usec:
+            stats.rx_stale += 1
+            return False
+        if msg.time_usec > self.engine.time_usec:  # from the future: not an answer to anything sent
+            stats.reject("actuator time ahead of the simulator")
+            return False
+        self._last_usec = msg.time_usec
+        return True
+
     def _await_controls(self):
         deadline = time.monotonic() + self.step_timeout_s
         while True:
@@ -109,7 +139,7 @@ class LockstepServer:
                     f"no HIL_ACTUATOR_CONTROLS for {self.step_timeout_s:g} s at t = {self.engine.t:.3f} s"
                 )
             for msg in self.link.recv(left):
-                if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
+                if self._usable(msg):
                     return msg
 
     def _controls_by_deadline(self, t0: float, k: int):
@@ -122,7 +152,7 @@ class LockstepServer:
             if left <= 0:
                 break
             for msg in self.link.recv(left):
-                if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
+                if self._usable(msg):
                     self._last_controls = msg
                     fresh = fresh or msg.time_usec == self.engine.time_usec
         if not fresh:
@@ -142,7 +172,9 @@ class LockstepServer:
                 raise PeerTimeout(f"no peer within {self.peer_timeout_s:g} s on {self.transport} port {self.link.port}")
             if self.face is not None:
                 self.face.idle()  # a ground station sees the vehicle while it waits
-            self.link.recv(min(left, 1.0))
+            first = self.link.recv(min(left, 1.0))
+            if first and self.link.allowed is None:  # commands only from whoever introduced itself
+                self.link.allowed = {(first[0].get_srcSystem(), first[0].get_srcComponent())}
         n_ticks = int(round(ms.duration_s * 1e6 / eng.interval_us)) + 1
         t0 = time.perf_counter()
         self._send_batch()

@@ -26,6 +26,7 @@ class VehicleFace:
     def __init__(self, gcs: tuple[str, int], tlog=None) -> None:
         self.ep = UdpEndpoint(1, 1, bind=("127.0.0.1", 0), peer=gcs, tlog=tlog)
         self.ep.sock.setblocking(False)
+        self.ep.lock_peer = False  # any ground station may ask for AUTOPILOT_VERSION
         self.next_fast = 0
         self.next_slow = 0
         self.requests = 0

@@ -270,10 +270,12 @@ def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None)
     sysid = veh.system
     # state: the simulator API's batches (closed by HIL_STATE_QUATERNION), else autopilot telemetry
     if counts.get("HIL_STATE_QUATERNION", 0) > 0:
-        adapter = StateAdapter()
+        adapter = StateAdapter(drop_stale=False)
     else:
         local = counts.get("LOCAL_POSITION_NED", 0) >= 0.5 * counts.get("GLOBAL_POSITION_INT", 0)
-        adapter = TelemetryAdapter("local" if local or not counts.get("GLOBAL_POSITION_INT") else "global")
+        adapter = TelemetryAdapter(
+            "local" if local or not counts.get("GLOBAL_POSITION_INT") else "global", drop_stale=False
+        )
     rows: dict[int, tuple] = {}
     offset_us = None  # vehicle clock − tlog clock, from the latest vehicle-timed message
     motors: dict[str, list] = {}

@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from companion import signals
 from companion.mission.metrics import compute_metrics, evaluate
 from companion.mission.model import VARIANTS, Mission
 from companion.mission.runner import RunResult, run_mission
@@ -113,8 +114,9 @@ def _default_tlog(ms: Mission, variant: str) -> str:
     return str(Path("out") / "tlogs" / f"{ms.name}-{variant}-{time.strftime('%Y%m%d-%H%M%S')}.tlog")
 
 
-def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True,
-             tlog: str | None = None, speed: float | None = None) -> tuple[RunResult, dict[str, Any]]:  # fmt: skip
+def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True, tlog: str | None = None,
+             speed: float | None = None, signing_key: str | None = None,
+             ) -> tuple[RunResult, dict[str, Any]]:  # fmt: skip
     mode = "lockstep" if speed is None else f"real time ×{speed:g}"
     how = "in-process" if in_process else f"over MAVLink (sim-bridge {mode}, UDP loopback)"
     if not quiet:
@@ -128,12 +130,16 @@ def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True,
     else:
         from companion.mission.udp_runner import run_mission_udp
 
-        r = run_mission_udp(ms, variant, tlog_path=tlog or _default_tlog(ms, variant), progress=prog, speed=speed)
+        r = run_mission_udp(ms, variant, tlog_path=tlog or _default_tlog(ms, variant), progress=prog, speed=speed,
+                            signing_key=signing_key)  # fmt: skip
     if not quiet and sys.stderr.isatty():
         print(file=sys.stderr)
     m = compute_metrics(r)
+    m["completed"] = r.completed
     if not in_process:
         m["tlog"] = tlog or r.tlog
+    if r.interrupted:
+        m["interrupted"] = True
     return r, m
 
 
@@ -151,7 +157,26 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
             return EXIT_USAGE
         a.tlog = a.tlog or str(Path(a.out) / "session.tlog")
         a.json = a.json or str(Path(a.out) / "metrics.json")
-    r, m = _run_one(ms, a.variant, a.quiet, a.in_process, a.tlog, a.speed)
+    if a.signing_key and a.in_process:
+        print("companion: error: --signing-key signs the MAVLink link; drop --in-process", file=sys.stderr)
+        return EXIT_USAGE
+    if a.signing_key:
+        from companion.link import SigningError, load_signing_key
+
+        try:
+            load_signing_key(a.signing_key)
+        except SigningError as e:
+            print(f"companion: error: {e}", file=sys.stderr)
+            return EXIT_USAGE
+    r, m = _run_one(ms, a.variant, a.quiet, a.in_process, a.tlog, a.speed, a.signing_key)
+    if r.interrupted:
+        print(f"companion: stopped by a signal at t = {r.log['t'][-1] if len(r.log.data) else 0.0:.2f} s; "
+              f"the session so far is in {r.tlog}", file=sys.stderr)  # fmt: skip
+        if a.json:
+            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(a.json).write_text(json.dumps(m, indent=2) + "\n")
+            print(f"metrics (partial) written to {a.json}")
+        return signals.exit_code()
     checks = evaluate(m, r)
     passed = all(ok for _, ok, _ in checks)
     m["passed"] = passed
@@ -370,6 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly the truth model in this process instead of over MAVLink (same trajectory, faster)",
     )
     run.add_argument("--tlog", metavar="PATH", help="where to record the MAVLink session (default out/tlogs/…)")
+    run.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing on the sim link (a 0600 key file)")
     run.add_argument("--out", metavar="DIR", help="a run directory: session.tlog, metrics.json and report.html "
                      "(open it in a browser; `companion report DIR` remakes it)")  # fmt: skip
     run.add_argument("--speed", type=float, metavar="FACTOR",
@@ -421,6 +447,10 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--variant", choices=VARIANTS, default="improved")
     rn.add_argument("--tlog", metavar="PATH", help="session recording (default out/tlogs/…)")
     rn.add_argument("--state-timeout", type=float, default=5.0, help="give up after this long without state (s)")
+    rn.add_argument("--link-timeout", type=float, default=0.5,
+                    help="direct mode: failsafe after this long without state (s, default 0.5): level hold at "
+                    "hover lift for 2 s, then descent; left as soon as state returns")  # fmt: skip
+    rn.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing on the vehicle link (a 0600 key file)")
     rn.add_argument("--quiet", action="store_true")
     rn.set_defaults(func=cmd_run)
 
@@ -469,13 +499,13 @@ def _udp_url(text: str) -> tuple[str, int]:
     return parts[1], int(parts[2])
 
 
-def cmd_offboard(a: argparse.Namespace, ms: Mission) -> int:
+def cmd_offboard(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:
     from companion.offboard import Offboard, OffboardRefused
 
     tlog = a.tlog or _default_tlog(ms, f"offboard-{a.autopilot}")
     try:
         ob = Offboard(ms, a.autopilot, a.connect, tlog_path=tlog, log=lambda s: print(s, file=sys.stderr),
-                      setpoint=a.setpoint)  # fmt: skip
+                      setpoint=a.setpoint, link_timeout_s=a.link_timeout, signing_key=key)  # fmt: skip
     except OSError as e:
         print(f"companion: error: udp {a.connect[0]}:{a.connect[1]}: {e.strerror}", file=sys.stderr)
         return EXIT_USAGE
@@ -491,25 +521,40 @@ def cmd_offboard(a: argparse.Namespace, ms: Mission) -> int:
 
 def cmd_run(a: argparse.Namespace) -> int:
     from companion.direct import run_direct
+    from companion.failsafe import FailsafeConfig
+    from companion.link import SigningError, load_signing_key
 
     ms = _load(a.mission)
+    key = None
+    if a.signing_key:
+        try:
+            key = load_signing_key(a.signing_key)
+        except SigningError as e:
+            print(f"companion: error: {e}", file=sys.stderr)
+            return EXIT_USAGE
+    if not 0.0 < a.link_timeout < a.state_timeout:
+        print(f"companion: error: --link-timeout {a.link_timeout:g} s must be positive and below --state-timeout "
+              f"{a.state_timeout:g} s", file=sys.stderr)  # fmt: skip
+        return EXIT_USAGE
     if a.mode == "offboard":
-        return cmd_offboard(a, ms)
+        return cmd_offboard(a, ms, key)
     if a.duration is not None:
         ms = replace(ms, duration_s=a.duration)
     tlog = a.tlog or _default_tlog(ms, a.variant)
     print(f"companion: direct mode against {a.connect[0]}:{a.connect[1]}, recording {tlog}", file=sys.stderr)
     try:
         res = run_direct(ms, a.variant, a.connect, tlog, gcs=a.gcs, state_timeout_s=a.state_timeout,
-                         progress=None if a.quiet else _Progress())  # fmt: skip
+                         progress=None if a.quiet else _Progress(), failsafe=FailsafeConfig(a.link_timeout),
+                         signing_key=key)  # fmt: skip
     except TimeoutError as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     if not a.quiet and sys.stderr.isatty():
         print(file=sys.stderr)
-    print(f"companion: {'completed' if res.completed else 'stopped'} after {len(res.rows)} ticks "
-          f"in {res.wall_time_s:.2f} s; link {res.link}")  # fmt: skip
-    return EXIT_OK
+    how = "completed" if res.completed else "stopped by a signal" if res.interrupted else "stopped"
+    print(f"companion: {how} after {len(res.rows)} ticks in {res.wall_time_s:.2f} s, {res.failsafes} failsafe(s); "
+          f"link {res.link}")  # fmt: skip
+    return signals.exit_code() if res.interrupted else EXIT_OK
 
 
 def cmd_mission_validate(a: argparse.Namespace) -> int:
@@ -523,6 +568,7 @@ def cmd_mission_validate(a: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    signals.install()
     try:
         return args.func(args)
     except ConfigError as e:
@@ -530,7 +576,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("companion: interrupted", file=sys.stderr)
-        return 130
+        return signals.exit_code()
     except TimeoutError as e:  # a peer that never answers (an OSError, so before it)
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -44,6 +44,7 @@ class DirectResult:
     link: dict = field(default_factory=dict)
     completed: bool = False
     failsafes: int = 0
+    interrupted: bool = False
 
 
 def sidecar_path(tlog_path: str | Path) -> Path:
@@ -225,6 +226,11 @@ def run_direct(
                     link.send(mavlink.MAVLink_hil_actuator_controls_message(
                         last_us, encode_commands(f_fs, P) + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
                     next_resend = now + fs_cfg.resend_s
+    except KeyboardInterrupt:  # SIGINT, or SIGTERM through companion.signals: keep what was flown
+        res.interrupted = True
+        if out is not None:
+            out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "companion stopped by a signal"))
+        return res
     finally:
         res.wall_time_s = perf() - t_wall0
         res.reanchors = ctrl.ref.reanchor_count

@@ -50,7 +50,8 @@ class OffboardResult:
 class Offboard:
     def __init__(self, mission: Mission, autopilot: str, listen: tuple[str, int], rate_hz: float = 50.0,
                  tlog_path: str | None = None, ack_timeout_s: float = 3.0, log=print,
-                 setpoint: str = "position") -> None:  # fmt: skip
+                 setpoint: str = "position", link_timeout_s: float = 0.5,
+                 signing_key: bytes | None = None) -> None:  # fmt: skip
         if autopilot not in ("px4", "ardupilot"):
             raise ValueError(f"unknown autopilot {autopilot!r} (px4 or ardupilot)")
         if setpoint not in ("position", "attitude"):
@@ -60,6 +61,8 @@ class Offboard:
         self.autopilot = autopilot
         tlog = TlogWriter(tlog_path) if tlog_path else None
         self.ep = UdpEndpoint(mission_system(), mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, bind=listen, tlog=tlog)
+        if signing_key is not None:
+            self.ep.setup_signing(signing_key)
         self.rate_hz = rate_hz
         self.ack_timeout_s = ack_timeout_s
         self.adapter = TelemetryAdapter()
@@ -71,6 +74,9 @@ class Offboard:
         self.ref = ReferenceGenerator(P.m, P.K, P.g, mission.obstacles, C.apf, C.repulsion_form, C.limits, C.leash_m)
         self.res = OffboardResult()
         self._acks: list = []
+        self.link_timeout_s = link_timeout_s
+        self.last_state = 0.0
+        self.lost = False
 
     def _pump(self, timeout_s: float) -> None:
         for msg in self.ep.recv(timeout_s):
@@ -80,6 +86,12 @@ class Offboard:
             fields = self.adapter.feed(msg)
             if fields is not None:
                 self.state = decode_state(fields)
+                self.last_state = time.monotonic()
+
+    def _event(self, t: float, text: str) -> None:
+        self.res.events.append((t, text))
+        self.log(f"companion: {text}")
+        self.ep.send(mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL, text.encode()[:50], 0, 0))
 
     def wait_for_vehicle(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -87,6 +99,7 @@ class Offboard:
             for msg in self.ep.recv(0.2):
                 if msg.get_type() == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
                     self.target = (msg.get_srcSystem(), msg.get_srcComponent())
+                    self.ep.allowed = {self.target}  # from now on, only the vehicle is listened to
                     self.log(f"companion: vehicle {self.target[0]}:{self.target[1]} found")
                     return
         raise OffboardRefused(f"no autopilot heartbeat within {timeout_s:g} s")
@@ -159,7 +172,15 @@ class Offboard:
                 t = k * period
                 if t > duration_s:
                     break
-                self.setpoint(t)
+                lost = time.monotonic() - self.last_state > self.link_timeout_s
+                if lost and not self.lost:  # stop streaming: the autopilot's own offboard failsafe acts
+                    self.lost = True
+                    self._event(t, "failsafe: telemetry lost, setpoints stopped; the autopilot's failsafe acts")
+                elif not lost and self.lost:
+                    self.lost = False
+                    self._event(t, "telemetry back, setpoints resumed")
+                if not self.lost:
+                    self.setpoint(t)
                 if not switched and t > 1.2:  # PX4 wants a setpoint stream before OFFBOARD
                     mode = PX4_OFFBOARD_MAIN_MODE if self.autopilot == "px4" else ARDUPILOT_GUIDED
                     label = "OFFBOARD" if self.autopilot == "px4" else "GUIDED"

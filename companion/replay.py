@@ -273,7 +273,7 @@ def summary(r: ReplayResult) -> dict:
         if e is None:
             continue
         tail = e.rho[len(e.rho) * 2 // 3 :]
-        med = np.nanmedian(tail, axis=0) if np.isfinite(tail).any() else np.full(e.rho.shape[1], np.nan)
+        med = np.array([np.nanmedian(c) if np.isfinite(c).any() else np.nan for c in tail.T])
         w = e.weakest()
         out[key] = {"mode": e.mode, "note": e.note, "median_last_third": [None if np.isnan(x) else round(float(x), 4)
                                                                            for x in med],

@@ -1,11 +1,13 @@
-"""`sim-bridge` command line. This release runs the truth model offline; the MAVLink
-(PX4 simulator API) server comes with the MAVLink interface work."""
+"""`sim-bridge` command line: describe a mission, or serve it over the PX4 simulator
+MAVLink API. Exit codes: 0 done, 2 usage/config/link error, 128 + N stopped by signal N."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
+from companion import signals
 from companion.mission.schema import ConfigError, load_mission
 from companion.vehicle import effectiveness_matrix
 
@@ -15,6 +17,13 @@ def _udp_url(text: str) -> tuple[str, int]:
     if len(parts) != 3 or parts[0] not in ("udp", "udpout") or not parts[2].isdigit():
         raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT, got {text!r}")
     return parts[1], int(parts[2])
+
+
+def _sys_comp(text: str) -> tuple[int, int]:
+    parts = text.split(":")
+    if len(parts) != 2 or not all(x.isdigit() and 0 <= int(x) <= 255 for x in parts):
+        raise argparse.ArgumentTypeError(f"expected SYS:COMP (0-255 each), got {text!r}")
+    return int(parts[0]), int(parts[1])
 
 
 def cmd_describe(a: argparse.Namespace) -> int:
@@ -47,10 +56,25 @@ def cmd_serve(a: argparse.Namespace) -> int:
         ms = replace(ms, seed=a.seed)
     if a.duration is not None:
         ms = replace(ms, duration_s=a.duration)
+    if a.speed is not None and not (a.speed > 0.0 and math.isfinite(a.speed)):
+        print(f"sim-bridge: error: --speed {a.speed:g}: a positive factor", file=sys.stderr)
+        return 2
+    if a.peer_timeout <= 0.0:
+        print(f"sim-bridge: error: --peer-timeout {a.peer_timeout:g}: a positive number of seconds", file=sys.stderr)
+        return 2
+    key = None
+    if a.signing_key:
+        from companion.link import SigningError, load_signing_key
+
+        try:
+            key = load_signing_key(a.signing_key)
+        except SigningError as e:
+            print(f"sim-bridge: error: {e}", file=sys.stderr)
+            return 2
+    port = 4560 + a.instance if a.tcp else a.port
     try:
-        port = 4560 + a.instance if a.tcp else a.port
         srv = LockstepServer(ms, port, host=a.host, peer_timeout_s=a.peer_timeout, gcs=a.gcs, tcp=a.tcp,
-                             speed=a.speed)  # fmt: skip
+                             speed=a.speed, allow=a.allow, signing_key=key)  # fmt: skip
     except OSError as e:
         print(f"sim-bridge: error: {'tcp' if a.tcp else 'udp'} {a.host}:{port}: {e.strerror}", file=sys.stderr)
         return 2
@@ -60,10 +84,11 @@ def cmd_serve(a: argparse.Namespace) -> int:
     except (PeerTimeout, ConnectionError) as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2
-    print(f"sim-bridge: done, {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
+    how = "done" if summary["completed"] else "stopped by a signal"
+    print(f"sim-bridge: {how}, {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
           f"({summary['mode']}, {summary['deadline_misses']} of {summary['intervals']} deadlines missed)",
           flush=True)  # fmt: skip
-    return 0
+    return 0 if summary["completed"] else signals.exit_code()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,7 +119,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="where the vehicle telemetry goes (default udp:127.0.0.1:14550)")  # fmt: skip
     sv.add_argument("--no-gcs", dest="gcs", action="store_const", const=None, help="send no vehicle telemetry")
     sv.add_argument("--peer-timeout", type=float, default=10.0, help="seconds to wait for the companion (10)")
+    sv.add_argument("--signing-key", metavar="FILE",
+                    help="MAVLink 2 signing on the simulator link: a 0600 key file (64 hex digits or a "
+                    "passphrase); unsigned, wrongly signed and replayed packets are dropped")  # fmt: skip
+    sv.add_argument("--allow", type=_sys_comp, action="append", metavar="SYS:COMP",
+                    help="accept actuator commands only from this system:component (repeatable; default: "
+                    "whoever first sends a valid message)")  # fmt: skip
     sv.set_defaults(func=cmd_serve)
+    signals.install()
     args = p.parse_args(argv)
     try:
         return args.func(args)

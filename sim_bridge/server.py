@@ -168,16 +168,38 @@ class LockstepServer:
         while self.link.peer is None:
             left = deadline - time.monotonic()
             if left <= 0:
+                port = self.link.port
                 self._close()
-                raise PeerTimeout(f"no peer within {self.peer_timeout_s:g} s on {self.transport} port {self.link.port}")
+                raise PeerTimeout(f"no peer within {self.peer_timeout_s:g} s on {self.transport} port {port}")
             if self.face is not None:
                 self.face.idle()  # a ground station sees the vehicle while it waits
             first = self.link.recv(min(left, 1.0))
             if first and self.link.allowed is None:  # commands only from whoever introduced itself
                 self.link.allowed = {(first[0].get_srcSystem(), first[0].get_srcComponent())}
         n_ticks = int(round(ms.duration_s * 1e6 / eng.interval_us)) + 1
-        t0 = time.perf_counter()
-        self._send_batch()
+        self._t0 = time.perf_counter()
+        completed = False
+        try:
+            self._send_batch()
+            self._loop(n_ticks)
+            completed = True
+        except KeyboardInterrupt:
+            pass  # stopped by a signal: the truth so far is still written
+        wall = time.perf_counter() - self._t0
+        n = min(len(self.truth.t), len(self.truth.f_act))
+        for name in ("t", "x", "f_act", "rho", "plant_saturated"):
+            del getattr(self.truth, name)[n:]
+        summary = {"sim_time_s": eng.t, "wall_time_s": wall, "link": self.link.stats.as_dict(),
+                   "mode": "lockstep" if self.speed is None else f"real time ×{self.speed:g}",
+                   "deadline_misses": self.deadline_misses, "intervals": max(n - 1, 0),
+                   "deadline_miss_times_s": self.miss_times[:100], "completed": completed}  # fmt: skip
+        if truth_log is not None:
+            self.truth.save(truth_log, eng, summary)
+        self._close()
+        return summary
+
+    def _loop(self, n_ticks: int) -> None:
+        ms, eng = self.mission, self.engine
         for k in range(n_ticks):
             if k == n_ticks - 1:
                 self.truth.f_act.append(list(eng.state.f))
@@ -187,9 +209,9 @@ class LockstepServer:
             if self.speed is None or k == 0:  # real time starts once the flight stack has answered once
                 msg = self._await_controls()
                 if k == 0:
-                    t0 = time.perf_counter() - eng.interval_us * 1e-6 / (self.speed or 1.0)
+                    self._t0 = time.perf_counter() - eng.interval_us * 1e-6 / (self.speed or 1.0)
             else:
-                msg = self._controls_by_deadline(t0, k)
+                msg = self._controls_by_deadline(self._t0, k)
             if msg is None:  # real time, nothing yet: hold the motors off
                 armed, thrusts = False, [0.0] * 4
             else:
@@ -200,15 +222,6 @@ class LockstepServer:
             self.truth.f_act.append(list(row.f))
             self.truth.rho.append(row.rho)
             self.truth.plant_saturated.append(row.plant_saturated)
-        wall = time.perf_counter() - t0
-        summary = {"sim_time_s": eng.t, "wall_time_s": wall, "link": self.link.stats.as_dict(),
-                   "mode": "lockstep" if self.speed is None else f"real time ×{self.speed:g}",
-                   "deadline_misses": self.deadline_misses, "intervals": n_ticks - 1,
-                   "deadline_miss_times_s": self.miss_times[:100]}  # fmt: skip
-        if truth_log is not None:
-            self.truth.save(truth_log, eng, summary)
-        self._close()
-        return summary
 
     def _close(self) -> None:
         self.link.close()

@@ -160,3 +160,35 @@ def test_attitude_setpoint_variant(tmp_path):
         assert 0.0 < m.thrust <= 1.0
     # climbing from 1 m toward 9 m: more than hover thrust (m g / (4 · 20 N) ≈ 0.067) at first
     assert ats[0][1].thrust > 0.067
+
+
+class SilentAutopilot(FakeAutopilot):
+    """Goes quiet (no telemetry, no heartbeat) from 2.0 to 3.0 s after it starts."""
+
+    def send(self, msg) -> None:
+        if msg.get_type() != "COMMAND_ACK" and 2.0 < time.monotonic() - self.t_start < 3.0:
+            return
+        super().send(msg)
+
+    def run(self) -> None:
+        self.t_start = time.monotonic()
+        super().run()
+
+
+def test_telemetry_loss_stops_the_setpoint_stream_and_says_so(tmp_path):
+    port = free_port()
+    ap = SilentAutopilot(port, "px4")
+    ap.start()
+    try:
+        r = run_companion(port, "px4", tmp_path, duration=4.5)
+    finally:
+        ap.stop.set()
+        ap.join()
+    assert r.returncode == 0, r.stderr
+    sps = [t for t, k, _ in ap.log if k == "SET_POSITION_TARGET_LOCAL_NED"]
+    gaps = [b - a for a, b in zip(sps, sps[1:])]
+    assert max(gaps) > 0.4  # the stream stopped while the vehicle was silent …
+    assert sum(1 for t in sps if t > 3.2) >= 10  # … and resumed when it came back
+    texts = [m.text for _, k, m in ap.log if k == "STATUSTEXT"]
+    assert any(t.startswith("failsafe: telemetry lost") for t in texts)
+    assert any(t.startswith("telemetry back") for t in texts)

@@ -39,7 +39,7 @@ class PassiveEstimate:
         if not len(self.t):
             return None
         tail = self.rho[len(self.rho) * 2 // 3 :]
-        med = np.nanmedian(tail, axis=0)
+        med = np.array([np.nanmedian(c) if np.isfinite(c).any() else np.nan for c in tail.T])
         return None if np.all(np.isnan(med)) else int(np.nanargmin(med))
 
 

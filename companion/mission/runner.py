@@ -73,6 +73,7 @@ class RunResult:
     events: list[tuple[float, str]] = field(default_factory=list)
     tlog: str | None = None  # the recorded MAVLink session, when flown over MAVLink
     link: dict | None = None  # link statistics and the simulator's summary, when flown over MAVLink
+    interrupted: bool = False  # stopped by SIGINT/SIGTERM before the end
 
 
 def run_mission(

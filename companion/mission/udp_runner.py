@@ -5,6 +5,7 @@ from the companion's log and the simulator's truth log."""
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import tempfile
@@ -28,7 +29,7 @@ class LinkRunError(Exception):
 @contextmanager
 def sim_bridge_process(mission: Mission, truth_path: str | Path | None = None, timeout_s: float = 600.0,
                        gcs: tuple[str, int] | None = None, peer_timeout_s: float = 10.0,
-                       speed: float | None = None):  # fmt: skip
+                       speed: float | None = None, signing_key: str | None = None):  # fmt: skip
     """`sim-bridge serve` for this mission on a free loopback port; yields (process, port)
     and makes sure it is gone afterwards."""
     cmd = [sys.executable, "-m", "sim_bridge.cli", "serve", mission.source, "--port", "0",
@@ -39,6 +40,8 @@ def sim_bridge_process(mission: Mission, truth_path: str | Path | None = None, t
     cmd += ["--peer-timeout", repr(peer_timeout_s)]
     if speed is not None:
         cmd += ["--speed", repr(speed)]
+    if signing_key is not None:
+        cmd += ["--signing-key", str(signing_key)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline() if proc.stdout else ""
@@ -46,6 +49,9 @@ def sim_bridge_process(mission: Mission, truth_path: str | Path | None = None, t
             err = proc.stderr.read() if proc.stderr else ""
             raise LinkRunError(f"sim-bridge did not start: {(err or line).strip()}")
         yield proc, int(line.rsplit(" ", 1)[1])
+    except BaseException:
+        stop(proc)
+        raise
     finally:
         if proc.poll() is None:
             try:
@@ -55,22 +61,71 @@ def sim_bridge_process(mission: Mission, truth_path: str | Path | None = None, t
                 proc.wait()
 
 
+def stop(proc: subprocess.Popen, grace_s: float = 1.5) -> int:
+    """SIGTERM, then SIGKILL after grace_s: sim-bridge writes its truth log on SIGTERM."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
 def run_mission_udp(mission: Mission, variant: str = "improved", tlog_path: str | None = None,
-                    timeout_s: float = 600.0, progress=None, speed: float | None = None) -> RunResult:  # fmt: skip
+                    timeout_s: float = 600.0, progress=None, speed: float | None = None,
+                    signing_key: str | None = None, proxy: dict | None = None, during=None,
+                    failsafe=None) -> RunResult:  # fmt: skip
+    """signing_key: a key file; both ends sign and check every packet. proxy: UdpProxy
+    arguments (loss, jitter, outage) to put a bad link between the two; during(proxy) is
+    called in a thread while the mission flies (to inject traffic)."""
+    key = None
+    if signing_key is not None:
+        from companion.link import load_signing_key
+
+        key = load_signing_key(signing_key)
     with tempfile.TemporaryDirectory(prefix="apf-ftc-") as tmp:
         truth_path = Path(tmp) / "truth.npz"
         t0 = time.perf_counter()
-        with sim_bridge_process(mission, truth_path, timeout_s, speed=speed) as (proc, port):
-            res = run_direct(mission, variant, ("127.0.0.1", port), tlog_path, progress=progress)
+        with sim_bridge_process(mission, truth_path, timeout_s, speed=speed, signing_key=signing_key) as (proc, port):
+            if proxy is None:
+                res = run_direct(mission, variant, ("127.0.0.1", port), tlog_path, progress=progress,
+                                 signing_key=key, failsafe=failsafe)  # fmt: skip
+            else:
+                res = _through_proxy(mission, variant, port, tlog_path, progress, key, proxy, during, failsafe)
+            if res.interrupted:
+                stop(proc)
             rc = proc.wait(timeout=timeout_s)
-            if rc != 0:
+            if rc != 0 and not res.interrupted:
                 raise LinkRunError(f"sim-bridge exited {rc}: {proc.stderr.read().strip() if proc.stderr else ''}")
+        if not truth_path.exists():
+            raise LinkRunError("sim-bridge stopped before writing its truth log")
         wall = time.perf_counter() - t0
         with np.load(truth_path) as z:
             truth = {k: z[k] for k in z.files}
     r = merge(mission.variant(variant), variant, res, truth, wall)
     r.tlog = tlog_path
+    r.interrupted = res.interrupted
     return r
+
+
+def _through_proxy(mission, variant, port, tlog_path, progress, key, proxy, during, failsafe):
+    import threading
+
+    from sim_bridge.netem import UdpProxy
+
+    with UdpProxy(("127.0.0.1", port), **proxy) as px:
+        th = threading.Thread(target=during, args=(px,), daemon=True) if during else None
+        if th:
+            th.start()
+        res = run_direct(mission, variant, ("127.0.0.1", px.port), tlog_path, progress=progress, signing_key=key,
+                         failsafe=failsafe)  # fmt: skip
+        if th:
+            th.join(timeout=30)
+        res.link["proxy"] = {"forwarded": px.stats.forwarded, "dropped": px.stats.dropped,
+                             "injected": px.stats.injected, "outages": px.stats.outages}  # fmt: skip
+    return res
 
 
 def merge(ms: Mission, variant: str, res, truth: dict, wall: float) -> RunResult:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -146,12 +145,13 @@ def run_direct(
                 step = ctrl.update(st, target)
                 tick_s = perf() - t0
                 f_out = step.f
-                if not all(math.isfinite(x) for x in f_out):  # never reaches the motors
-                    nonfinite += 1
+                f0, f1, f2, f3 = f_out
+                if not (-1e9 < f0 < 1e9 and -1e9 < f1 < 1e9 and -1e9 < f2 < 1e9 and -1e9 < f3 < 1e9):
+                    nonfinite += 1  # NaN or inf never reaches the motors
                     f_out = failsafe_thrusts(lift, rho_last, P.f_max, 0.0, fs_cfg)
                 else:
-                    rho_last = list(step.ftc.rho_hat)
-                    lift = sum(r * f for r, f in zip(rho_last, f_out))
+                    rho_last = r0, r1, r2, r3 = step.ftc.rho_hat
+                    lift = r0 * f0 + r1 * f1 + r2 * f2 + r3 * f3
                 u = encode_commands(f_out, P)
                 us = last_us = fields.time_usec
                 if us < end_us:

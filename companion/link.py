@@ -206,6 +206,7 @@ class UdpEndpoint:
             self._route = {m: (codec_for(m), m in key[0]) for m in key[0] | key[1] if codec_for(m) is not None}
             self._route_key = key
         route = self._route if not self.signing else {}
+        allowed = self.allowed
         i = 0
         while i < n:
             b0 = data[i]
@@ -229,6 +230,12 @@ class UdpEndpoint:
                 stats.rx_bad += 1
                 i = self._next_magic(data, i + 1)
                 continue
+            if allowed is not None:
+                sender = (data[i + 5], data[i + 6]) if b0 == 0xFD else (data[i + 3], data[i + 4])
+                if sender not in allowed:  # not decoded at all (the CRC is not even checked)
+                    stats.rx_foreign += 1
+                    i += size
+                    continue
             frame = data[i : i + size]
             r = route.get(msgid) if b0 == 0xFD else None
             if r is not None:
@@ -265,11 +272,6 @@ class UdpEndpoint:
             i += size
         if self.tlog is not None and recorded:
             self.tlog.write_many(recorded)
-        allowed = self.allowed
-        if allowed is not None and out:
-            kept = [m for m in out if (m.get_srcSystem(), m.get_srcComponent()) in allowed]
-            stats.rx_foreign += len(out) - len(kept)
-            out = kept
         return out
 
     @staticmethod

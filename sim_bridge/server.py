@@ -10,7 +10,6 @@ armed bit (mode & 128). At the end it writes the truth log the mission runner sc
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -114,9 +113,9 @@ class LockstepServer:
             return False
         stats = self.link.stats
         try:
-            c = msg.controls[:4]
-            ok = len(c) == 4 and all(math.isfinite(x) and -0.01 <= x <= 1.01 for x in c)
-        except (TypeError, AttributeError):
+            c0, c1, c2, c3 = msg.controls[:4]
+            ok = -0.01 <= c0 <= 1.01 and -0.01 <= c1 <= 1.01 and -0.01 <= c2 <= 1.01 and -0.01 <= c3 <= 1.01
+        except (TypeError, AttributeError, ValueError):
             ok = False
         if not ok:
             stats.reject("actuator controls not finite or outside [0, 1]")

@@ -79,9 +79,13 @@ def metrics_rows(m: dict[str, Any]) -> list[tuple[str, str]]:
         rows.append((f"max |z4| in fault {tag}", _fmt(w["max_z4"])))
     for c in m["rho_convergence_time_s"]:
         rows.append((f"ρ̂ converged after onset {c['onset_s']:g} s (s/motor)", _fmt(c["motors"])))
+    for c in m.get("estimate_convergence", []):
+        rows.append((f"estimate within 0.05 after ρ → {_fmt(c['rho'])} at {c['t_s']:g} s (s)", _fmt(c["settle_s"])))
     rows += [
         ("ρ final", _fmt(m["rho_true_final"])),
-        ("ρ̂ final", _fmt(m["rho_hat_final"])),
+        ("ρ̂ final (the FTC's)", _fmt(m["rho_hat_final"])),
+        ("estimate final ± σ", f"{_fmt(m['estimate_final'])} ± {_fmt(m['estimate_sd_final'])}"),
+        ("fault events", str(len(m["fault_events"]))),
         ("saturation time (s)", _fmt(m["saturation_time_s"])),
         ("tick mean / max (µs)", f"{m['tick_mean_us']:.1f} / {m['tick_max_us']:.1f}"),
         ("ticks over their period", _fmt(m["missed_deadlines"])),

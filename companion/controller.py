@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 from companion.apf import IMPROVED, APFGains, Obstacle
+from companion.estimation.wrench import WrenchEstimate, WrenchEstimator, WrenchGains
 from companion.frames import quat_to_euler
 from companion.ftc import AdaptiveFTC, FTCGains, FTCOutput
 from companion.position import AttitudeDemand, PositionGains, position_control
@@ -31,6 +32,13 @@ class ControllerConfig:
     apf_rate_hz: float = 50.0
     heading: str = "fixed"  # "fixed" or "target" (face the target)
     psi_d_rad: float = 0.0
+    # where the FTC's ρ̂ comes from: the paper's adaptive law, the wrench estimator, or the
+    # adaptive law pulled toward the wrench estimate
+    rho_source: str = "adaptive"
+    wrench: WrenchGains = field(default_factory=WrenchGains)
+
+
+RHO_SOURCES = ("adaptive", "wrench", "fused")
 
 
 @dataclass(slots=True)
@@ -40,6 +48,7 @@ class ControlStep:
     att: AttitudeDemand
     ftc: FTCOutput
     eta: tuple[float, float, float, float]
+    wrench: WrenchEstimate  # the wrench estimator's ρ and its standard deviation
 
 
 class Controller:
@@ -52,9 +61,17 @@ class Controller:
         self.ref = ReferenceGenerator(
             params.m, params.K, params.g, obstacles, config.apf, config.repulsion_form, config.limits, config.leash_m
         )
-        self.ftc = AdaptiveFTC(params, self.L, config.ftc, self.dt, adapt_rho=config.adapt_rho)
+        if config.rho_source not in RHO_SOURCES:
+            raise ValueError(f"rho_source {config.rho_source!r}: one of {', '.join(RHO_SOURCES)}")
+        wrench_drives = config.rho_source == "wrench" and config.adapt_rho
+        self.ftc = AdaptiveFTC(params, self.L, config.ftc, self.dt, adapt_rho=config.adapt_rho and not wrench_drives)
+        self.wrench = WrenchEstimator(params, self.dt, config.wrench)
+        if config.rho_source == "fused" and config.adapt_rho:
+            self.ftc.pull = config.wrench.fused_pull
+            self.ftc.rho_target = self.wrench.rho
         self.tick = 0
         self._reanchored = False
+        self._saturated = False
 
     def f_total_max(self) -> float:
         """The lift the motors can give with zero torque, from ρ̂ (SPEC §5's Σ ρ̂_i f_max
@@ -84,7 +101,11 @@ class Controller:
         phi, theta, psi = quat_to_euler(s.q)
         eta = (s.p[2], phi, theta, psi)
         omega = (s.v[2], s.omega[0], s.omega[1], s.omega[2])
+        we = self.wrench.update(s.v, s.q, s.omega, s.p[2], self.ftc.f_applied, self._saturated)
+        if self.C.rho_source == "wrench" and self.C.adapt_rho:
+            self.ftc.rho_hat = list(we.rho)
         out = self.ftc.update(s.t, eta, omega, (ref.p_d[2], att.phi_d, att.theta_d, psi_d))
         self.ref.propagate(self.dt)
         self.tick += 1
-        return ControlStep(out.f, ref, att, out, eta)
+        self._saturated = out.alloc.saturated
+        return ControlStep(out.f, ref, att, out, eta, we)

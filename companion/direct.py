@@ -3,7 +3,8 @@
 State in (HIL_STATE_QUATERNION closes each lockstep batch; LOCAL_POSITION_NED and
 ATTITUDE_QUATERNION carry the measured state) → the one state adapter → the control
 cascade → HIL_ACTUATOR_CONTROLS out. ρ̂ and D̄̂ go to the GCS output as NAMED_VALUE_FLOAT
-RHO1..4 / DBAR1..4 and one DEBUG_FLOAT_ARRAY RHO_HAT at 10 Hz, with a HEARTBEAT as an
+RHO1..4 (the wrench estimate), RHOSD1..4 (its σ), DBAR1..4 and one DEBUG_FLOAT_ARRAY
+RHO_HAT at 10 Hz, with a HEARTBEAT as an
 onboard controller and STATUSTEXT on events. Every packet both ways goes to the tlog.
 """
 
@@ -18,6 +19,7 @@ from pathlib import Path
 from companion.adapter import StateAdapter
 from companion.controller import Controller
 from companion.failsafe import FailsafeConfig, failsafe_thrusts
+from companion.fault_monitor import FaultMonitor
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.mission.runner import log_row
@@ -28,8 +30,6 @@ MODE_ARMED = 128
 FLAG_LOCKSTEP = 1
 PUBLISH_PERIOD_US = 100_000  # 10 Hz
 HEARTBEAT_PERIOD_US = 1_000_000
-FAULT_THRESHOLD = 0.85  # ρ̂_i below this is reported as a motor fault …
-FAULT_CLEAR = 0.9  # … and as recovered above this (hysteresis)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _PAD12 = [0.0] * 12
 
@@ -102,7 +102,7 @@ def run_direct(
     )
     link.send(heartbeat)  # introduces us to the simulator
     trapped_prev = False
-    faulty_prev: set[int] = set()
+    monitor = FaultMonitor()
     next_pub = 0
     next_hb = HEARTBEAT_PERIOD_US
     perf = time.perf_counter
@@ -166,34 +166,24 @@ def run_direct(
                     if out is not None:
                         out.send(_statustext(mavlink.MAV_SEVERITY_WARNING if step.ref.trapped else 6, text))
                     trapped_prev = step.ref.trapped
-                rh = step.ftc.rho_hat
-                if min(rh) < FAULT_CLEAR or faulty_prev:
-                    faulty = {
-                        i for i, r in enumerate(rh) if r < FAULT_THRESHOLD or (i in faulty_prev and r < FAULT_CLEAR)
-                    }
-                else:
-                    faulty = faulty_prev
-                if faulty != faulty_prev:
-                    for i in sorted(faulty - faulty_prev):
-                        text = f"fault detected: motor {i + 1} effectiveness {step.ftc.rho_hat[i]:.2f}"
-                        res.events.append((st.t, text))
-                        if out is not None:
-                            out.send(_statustext(mavlink.MAV_SEVERITY_WARNING, text))
-                    for i in sorted(faulty_prev - faulty):
-                        text = f"fault cleared: motor {i + 1} effectiveness {step.ftc.rho_hat[i]:.2f}"
-                        res.events.append((st.t, text))
-                        if out is not None:
-                            out.send(_statustext(mavlink.MAV_SEVERITY_NOTICE, text))
-                    faulty_prev = faulty
+                for kind, _, text in monitor.update(st.t, step.wrench.rho, step.wrench.sd):
+                    res.events.append((st.t, text))
+                    if out is not None:
+                        sev = mavlink.MAV_SEVERITY_WARNING if kind == "fault" else mavlink.MAV_SEVERITY_NOTICE
+                        out.send(_statustext(sev, text))
                 if out is not None and us >= next_pub:
                     next_pub += PUBLISH_PERIOD_US
                     boot_ms = us // 1000
-                    for i, v in enumerate(step.ftc.rho_hat):
+                    # the published estimate is the wrench estimator's, with its confidence
+                    for i, v in enumerate(step.wrench.rho):
                         out.send(mavlink.MAVLink_named_value_float_message(boot_ms, f"RHO{i + 1}".encode(), v))
+                    for i, v in enumerate(step.wrench.sd):
+                        out.send(mavlink.MAVLink_named_value_float_message(boot_ms, f"RHOSD{i + 1}".encode(), v))
                     for i, v in enumerate(step.ftc.dbar_hat):
                         out.send(mavlink.MAVLink_named_value_float_message(boot_ms, f"DBAR{i + 1}".encode(), v))
-                    data = list(step.ftc.rho_hat) + list(step.ftc.dbar_hat)
-                    out.send(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 8)))
+                    # RHO_HAT: the estimate (4), its σ (4), D̄̂ (4), the ρ̂ the FTC uses (4)
+                    data = [*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat, *step.ftc.rho_hat]
+                    out.send(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 16)))
                 if out is not None and us >= next_hb:
                     next_hb += HEARTBEAT_PERIOD_US
                     out.send(heartbeat)

@@ -155,6 +155,8 @@ class AdaptiveFTC:
         # nominal motor model: the thrust actually applied lags the command (τ from params)
         self.f_applied = [0.0, 0.0, 0.0, 0.0]
         self._lag = math.exp(-dt / params.motor_tau) if params.motor_tau > 0.0 else 0.0
+        self.rho_target: list[float] | None = None  # set each tick in "fused" mode
+        self.pull = 0.0
 
     def update(self, t: float, eta: Vec4, omega: Vec4, eta_d: Vec4) -> FTCOutput:
         """One control tick: measured η, ω and the demanded η_d → thrusts; then adapt."""
@@ -250,9 +252,12 @@ class AdaptiveFTC:
             zM0, zM1, zM2, zM3 = s0 * m0, s1 / Jx, s2 / Jy, s3 / Jz  # z5ᵀ M
             if self.adapt_rho:
                 L0, L1, L2, L3 = self.L
+                pull, tgt = self.pull, self.rho_target
                 for i in range(4):
                     zb = zM0 * L0[i] + zM1 * L1[i] + zM2 * L2[i] + zM3 * L3[i]  # z5ᵀ B_i
                     r = self.rho_hat[i] + dt * G.gamma1[i] * zb * fa[i]
+                    if tgt is not None:  # "fused": pulled toward the wrench estimate
+                        r += dt * pull * (tgt[i] - self.rho_hat[i])
                     self.rho_hat[i] = G.rho_min if r < G.rho_min else 1.0 if r > 1.0 else r
             for j in range(4):
                 d = db[j] + dt * (G.gamma2[j] * a1[j] * abs(z4[j]) - G.sigma * db[j])

@@ -162,7 +162,7 @@ def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
             if kind == "HIL_ACTUATOR_CONTROLS":
                 sent_u[msg.time_usec] = list(msg.controls[:4])
             elif kind == "NAMED_VALUE_FLOAT":
-                name = msg.name if isinstance(msg.name, str) else msg.name.decode()
+                name = msg.format_attr("name")  # (.name is pymavlink's deprecated class name)
                 if name.startswith("RHO") and name[3:].isdigit():
                     sent_rho[(msg.time_boot_ms, int(name[3:]) - 1)] = msg.value
             continue
@@ -173,7 +173,7 @@ def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
         step = ctrl.update(st, ms.target.at(st.t))
         cmd = encode_commands(step.f, P)
         by_us[fields.time_usec] = cmd
-        rho_by_ms[fields.time_usec // 1000] = step.ftc.rho_hat
+        rho_by_ms[fields.time_usec // 1000] = step.wrench.rho  # what RHO1..4 carry
         t.append(st.t)
         rho.append(step.ftc.rho_hat)
         u.append(cmd)

@@ -70,7 +70,7 @@ def test_tlog_opens_with_mavutil_and_holds_both_directions(tmp_path):
     # our hello to the simulator, then the GCS output's 1 Hz heartbeat and 10 Hz ρ̂/D̄̂ (recorded
     # even with no ground station attached, so a replay finds them)
     assert counts["HEARTBEAT"] == 1 + 2
-    assert counts["NAMED_VALUE_FLOAT"] == 8 * 21 and counts["DEBUG_FLOAT_ARRAY"] == 21
+    assert counts["NAMED_VALUE_FLOAT"] == 12 * 21 and counts["DEBUG_FLOAT_ARRAY"] == 21  # RHO, RHOSD, DBAR
     assert sum(counts.values()) == len(tlog_records(path))
 
 
@@ -125,27 +125,30 @@ def test_gcs_output_publishes_rho_hat_and_identifies_as_onboard_controller(tmp_p
     finally:
         gcs.close()
     rows = np.array(res.rows)
-    rho_hat = rows[:, SLICES["rho_hat"]]
+    rho_w, rho_sd, rho_hat = rows[:, SLICES["rho_w"]], rows[:, SLICES["rho_sd"]], rows[:, SLICES["rho_hat"]]
+    named = [(m.format_attr("name"), m.value) for m in msgs if m.get_type() == "NAMED_VALUE_FLOAT"]
     series = {}
     for i in range(4):
-        got = [m.value for m in msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == f"RHO{i + 1}"]
+        got = [v for n, v in named if n == f"RHO{i + 1}"]  # the published estimate (wrench)
         assert len(got) == 71  # 10 Hz over 0 … 7 s
-        want = f32(rho_hat[::25, i][: len(got)])  # published every 25th tick (250 Hz → 10 Hz)
-        assert got == want
+        assert got == f32(rho_w[::25, i][: len(got)])  # published every 25th tick (250 Hz → 10 Hz)
+        assert [v for n, v in named if n == f"RHOSD{i + 1}"] == f32(rho_sd[::25, i][:71])
         series[i] = got
-        assert [m.name for m in msgs if m.get_type() == "NAMED_VALUE_FLOAT"].count(f"DBAR{i + 1}") == 71
-    assert min(m.value for m in msgs if getattr(m, "name", "") == "RHO2") < 0.9  # the fault shows
+        assert [n for n, _ in named].count(f"DBAR{i + 1}") == 71
+    assert min(series[1]) < 0.6  # the fault shows (ρ2 = 0.5 from 5 s)
     arrays = [m for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY"]
-    assert len(arrays) == 71 and arrays[-1].name == "RHO_HAT"
-    for k, arr in enumerate(arrays):  # the array carries the same ρ̂ as RHO1..4 at each publication
+    assert len(arrays) == 71 and arrays[-1].format_attr("name") == "RHO_HAT"
+    for k, arr in enumerate(arrays):  # the array: the estimate as RHO1..4, then σ, D̄̂, the FTC's ρ̂
         assert list(arr.data[:4]) == [series[i][k] for i in range(4)]
+        assert list(arr.data[12:16]) == f32(rho_hat[25 * k])
     hb = [m for m in msgs if m.get_type() == "HEARTBEAT"]
     assert hb and all(m.type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER for m in hb)
     assert all(m.get_srcComponent() == mavutil.mavlink.MAV_COMP_ID_ONBOARD_COMPUTER for m in hb)
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
-    # the 5 s fault (ρ = 0.7, 0.5, 0.8, 0.5): the two halved motors are reported, nothing else (no trap by 7 s)
-    assert sorted(t.split(" effectiveness")[0] for t in texts) == [
-        "fault detected: motor 2", "fault detected: motor 4"]  # fmt: skip
+    # the 5 s fault (ρ = 0.7, 0.5, 0.8, 0.5): every motor is below 0.85 and is reported, with its
+    # estimate and confidence, nothing else (no trap by 7 s)
+    assert sorted(t.split(" effectiveness")[0] for t in texts) == [f"motor {i}" for i in (1, 2, 3, 4)]
+    assert all(" +/- " in t for t in texts)  # ASCII: STATUSTEXT is char[50]
     statuses = [m for m in msgs if m.get_type() == "STATUSTEXT"]
     assert all(m.severity == mavutil.mavlink.MAV_SEVERITY_WARNING for m in statuses)
 

@@ -16,7 +16,6 @@ from companion.logs.ulog_reader import normalize_outputs, read_ulog
 ULG = Path(__file__).parent / "data" / "logs" / "px4_quad_sitl_takeoff_pyulog_events.ulg"
 
 
-
 @pytest.fixture(scope="module")
 def ulog() -> pyulog.ULog:
     return pyulog.ULog(str(ULG))

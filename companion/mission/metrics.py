@@ -21,6 +21,32 @@ def _opt(x: float | None, nd: int = 6) -> float | None:
     return None if x is None else round(float(x), nd)
 
 
+def _estimate_convergence(t, rho, rho_w, ms) -> list[dict[str, Any]]:
+    """For each change of the true ρ (a fault's onset or its end): how long until every
+    motor's published estimate is within CONVERGE_TOL of the new ρ and stays there until
+    the next change (None: it never settles)."""
+    changes = sorted({w.start_s for w in ms.faults.windows} | {w.end_s for w in ms.faults.windows})
+    changes = [c for c in changes if c < t[-1]]
+    out = []
+    for j, c in enumerate(changes):
+        end = changes[j + 1] if j + 1 < len(changes) else t[-1] + 1.0
+        seg = (t >= c) & (t < end)
+        if not seg.any():
+            continue
+        err = np.abs(rho_w[seg] - rho[seg]).max(axis=1)
+        bad = np.where(err > CONVERGE_TOL)[0]
+        tt = t[seg]
+        if len(bad) == 0:
+            settle = 0.0
+        elif bad[-1] == len(tt) - 1:
+            settle = None
+        else:
+            settle = float(tt[bad[-1] + 1] - c)
+        out.append({"t_s": c, "rho": [round(float(x), 4) for x in rho[seg][0]],
+                    "settle_s": None if settle is None else round(settle, 4)})  # fmt: skip
+    return out
+
+
 def compute_metrics(r: RunResult) -> dict[str, Any]:
     L, ms = r.log, r.mission
     t = L["t"]
@@ -50,6 +76,8 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
     rejoin_t = float(t[rej[0]]) if len(rej) else None
     rms_after = float(np.sqrt(np.mean(z1[rej[0] :] ** 2))) if len(rej) else None
 
+    est = _estimate_convergence(t, L["rho"], L["rho_w"], ms)
+    fault_events = [(float(te), text) for te, text in r.events if text.startswith("motor ")]
     windows = []
     conv: list[dict[str, Any]] = []
     rho, rho_hat = L["rho"], L["rho_hat"]
@@ -105,6 +133,10 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
         "fault_windows": windows,
         "rho_true_final": [round(float(x), 6) for x in rho[-1]],
         "rho_hat_final": [round(float(x), 6) for x in rho_hat[-1]],
+        "estimate_final": [round(float(x), 6) for x in L["rho_w"][-1]],
+        "estimate_sd_final": [round(float(x), 6) for x in L["rho_sd"][-1]],
+        "estimate_convergence": est,
+        "fault_events": fault_events,
         "rho_error_rms": [round(float(x), 6) for x in np.sqrt(np.mean((rho_hat - rho) ** 2, axis=0))],
         "rho_convergence_time_s": conv,
         "saturation_time_s": round(float(np.sum(np.maximum(L["ctrl_saturated"], L["plant_saturated"])) * dt), 4),

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.controller import Controller
+from companion.fault_monitor import FaultMonitor
 from companion.frames import quat_to_euler
 from companion.mission.model import Mission
 from companion.state import VehicleState
@@ -29,6 +30,8 @@ LOG_COLUMNS: tuple[tuple[str, int], ...] = (
     ("e", 4),
     ("rho", 4),
     ("rho_hat", 4),
+    ("rho_w", 4),  # the wrench estimator's ρ (the published estimate) …
+    ("rho_sd", 4),  # … and its standard deviation
     ("dbar_hat", 4),
     ("f_cmd", 4),
     ("f_act", 4),
@@ -93,6 +96,7 @@ def run_mission(
     rows: list[tuple] = []
     events: list[tuple[float, str]] = []
     trapped_prev = False
+    monitor = FaultMonitor()
     next_progress = 1.0
     shown = 0
     perf = time.perf_counter
@@ -109,6 +113,8 @@ def run_mission(
         if step.ref.trapped != trapped_prev:
             events.append((t, "trap detected" if step.ref.trapped else "trap left"))
             trapped_prev = step.ref.trapped
+        for _, _, text in monitor.update(t, step.wrench.rho, step.wrench.sd):
+            events.append((t, text))
         rho = ms.faults.rho(t)
         plant_sat = False
         if k < n_ticks - 1:
@@ -129,7 +135,8 @@ def log_row(t, truth: VehicleState | None, step, target, rho, f_cmd, f_act, plan
     tp = (truth.p, truth.v, quat_to_euler(truth.q)) if truth is not None else _NO_TRUTH
     return (
         t, *tp[0], *tp[1], *tp[2], *step.ref.p_d, *target.p, *out.z4, *out.e, *rho,
-        *out.rho_hat, *out.dbar_hat, *f_cmd, *f_act, float(out.alloc.saturated), float(plant_sat),
+        *out.rho_hat, *step.wrench.rho, *step.wrench.sd, *out.dbar_hat, *f_cmd, *f_act,
+        float(out.alloc.saturated), float(plant_sat),
         float(step.ref.trapped), out.V2, tick_s,
     )  # fmt: skip
 

@@ -17,6 +17,7 @@ from typing import Any
 
 from companion.apf import APFGains, Obstacle
 from companion.controller import ControllerConfig
+from companion.estimation.wrench import WrenchGains
 from companion.ftc import FTCGains
 from companion.mission.model import Criteria, HeightLimit, Mission
 from companion.position import PositionGains
@@ -25,6 +26,12 @@ from companion.target import Segment, TargetPath
 from companion.vehicle import Rotor, VehicleParams, effectiveness_matrix, invert4, px4_quad_x
 from sim_bridge.faults import DisturbanceSchedule, DisturbanceWindow, FaultSchedule, FaultWindow
 from sim_bridge.sensors import NoiseModel
+
+# the FTC's ρ̂ by default: the paper's adaptive law. The fused law tracks better on the
+# realistic mission but not on every safety metric of the ideal one (README, issue #7), and
+# the default must be at least as good as the adaptive law everywhere. The published
+# estimate (RHO1..4) is the wrench estimator's whichever the FTC uses.
+DEFAULT_RHO_SOURCE = "adaptive"
 
 
 class ConfigError(Exception):
@@ -171,6 +178,14 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "lag_compensation": num(0.0, 1.0),
     },
     "rates": {"ftc_hz": num(10.0, 5000.0), "apf_hz": num(1.0, 5000.0)},
+    "estimator": {
+        "rho_source": string(("adaptive", "wrench", "fused")),
+        "cutoff_hz": num(0.0, lo_open=True),
+        "q": num(0.0, lo_open=True),
+        "r_init": num(0.0, lo_open=True),
+        "min_thrust_frac": num(0.0, 1.0),
+        "fused_pull": num(0.0),
+    },
     "heading": {"mode": string(("fixed", "target")), "psi_deg": num(-360.0, 360.0)},
     "target": {
         "start": vec(2, num()),
@@ -470,6 +485,7 @@ def load_mission(path: str | Path) -> Mission:
     if phys < ftc_hz:
         raise err("mission.physics_rate_hz", f"must be at least rates.ftc_hz ({ftc_hz:g}), got {phys:g}")
     h = c.get("heading", {})
+    est = c.get("estimator", {})
     ctrl = ControllerConfig(
         apf=apf,
         position=pos,
@@ -480,6 +496,8 @@ def load_mission(path: str | Path) -> Mission:
         apf_rate_hz=apf_hz,
         heading=h.get("mode", "fixed"),
         psi_d_rad=math.radians(h.get("psi_deg", 0.0)),
+        rho_source=est.get("rho_source", DEFAULT_RHO_SOURCE),
+        wrench=WrenchGains(**{k: v for k, v in est.items() if k != "rho_source"}),
     )
     cr = c.get("criteria", {})
     n_obs = len(obstacles)

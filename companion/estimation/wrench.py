@@ -1,0 +1,141 @@
+"""Online motor-effectiveness estimate from the wrench balance (issue #7), with a
+standard deviation per motor. Pure: no I/O.
+
+The truth model's wrench is linear in ρ (SPEC §4):
+
+    w = [u; τ] = L · diag(f_a) · ρ,   u = (m (a + g e3) + K v) · R e3,   τ = J ω̇ + ω × J ω
+
+so one sample gives x = L⁻¹ w = diag(f_a) ρ, i.e. ρ_i = x_i / f_a,i directly (L is
+invertible for a quadrotor; f_a are the applied thrusts, all positive in flight).
+
+- a and ω̇ are differentiated from the velocity and the gyro after a first-order
+  low-pass (cutoff `cutoff_hz`). The *same* filter runs on the applied thrusts, so both
+  sides carry the same delay (for constant ρ the filter commutes with the linear map).
+- Applied thrusts: the commands through the nominal first-order motor lag (the FTC's
+  own model), averaged over the interval the measurement spans.
+- Each ρ_i is then a scalar Kalman filter with ρ as a random walk (process noise `q`
+  per second). Its measurement noise is learned from the innovations, and its
+  variance is the published confidence. A step (a fault's onset or end) shows as
+  innovations that agree in sign: when their running mean exceeds 5σ of what noise
+  alone gives, the variance re-opens to the jump. The estimate then follows in a few
+  tenths of a second and still stays smooth in steady flight. The estimate is bounded to [0, 1], frozen on
+  the ground and while any applied thrust is too small to divide by.
+
+Plain floats on four channels: one update costs a few microseconds in CPython.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.vehicle import VehicleParams, effectiveness_matrix, invert4
+
+
+@dataclass(frozen=True)
+class WrenchGains:
+    cutoff_hz: float = 15.0  # low-pass on v, ω and the applied thrusts before differentiating
+    q: float = 0.001  # random-walk variance growth of ρ (1/s): how fast a fault is believed
+    r_init: float = 0.05  # initial measurement variance of one sample's ρ_i
+    r_alpha: float = 0.01  # learning rate of the measurement variance (per sample)
+    r_floor: float = 1e-4
+    min_thrust_frac: float = 0.15  # freeze while an applied thrust is below this × hover
+    min_height_m: float = 0.3  # and on the ground
+    fused_pull: float = 4.0  # 1/s: how hard the fused adaptive law is pulled to the estimate
+    jump_beta: float = 0.02  # running-mean rate of the innovations for step detection
+    jump_sigmas: float = 5.0  # how far beyond noise that mean must be
+    holdoff_ticks: int = 10  # updates skipped after a freeze (saturation, ground) ends
+
+
+@dataclass(slots=True)
+class WrenchEstimate:
+    rho: list[float]
+    sd: list[float]
+    active: bool  # updated this tick (airborne, thrusts usable)
+
+
+class WrenchEstimator:
+    def __init__(self, params: VehicleParams, dt: float, gains: WrenchGains | None = None) -> None:
+        self.P = params
+        self.G = gains or WrenchGains()
+        self.dt = dt
+        self.Linv = invert4(effectiveness_matrix(params))
+        self.alpha = 1.0 - math.exp(-2.0 * math.pi * self.G.cutoff_hz * dt)
+        self.rho = [1.0, 1.0, 1.0, 1.0]
+        self.var = [0.01, 0.01, 0.01, 0.01]  # prior: ρ ≈ 1 ± 0.1
+        self.r = [self.G.r_init] * 4
+        self.mean_innov = [0.0, 0.0, 0.0, 0.0]
+        self._n_eff_inv = self.G.jump_beta / (2.0 - self.G.jump_beta)  # variance ratio of the running mean
+        self._jump2 = self.G.jump_sigmas**2
+        self._holdoff = 0
+        self.hover = params.m * params.g / 4.0
+        self._vf: list[float] | None = None  # filtered velocity (world), rates (body), thrusts
+        self._wf: list[float] | None = None
+        self._ff: list[float] | None = None
+        self._fa_prev: list[float] | None = None
+
+    def update(self, v: tuple[float, float, float], q: tuple[float, float, float, float],
+               w: tuple[float, float, float], height: float, f_applied: list[float],
+               saturated: bool = False) -> WrenchEstimate:  # fmt: skip
+        """One tick: this tick's state (world velocity, attitude, body rates, height) and the
+        applied thrusts at the end of the interval that led to it (the FTC's f_applied
+        before its update this tick); `saturated`: the allocation clipped those commands."""
+        G, P, al = self.G, self.P, self.alpha
+        fp = self._fa_prev or f_applied
+        self._fa_prev = list(f_applied)
+        fm = [0.5 * (fp[0] + f_applied[0]), 0.5 * (fp[1] + f_applied[1]), 0.5 * (fp[2] + f_applied[2]),
+              0.5 * (fp[3] + f_applied[3])]  # fmt: skip
+        if self._vf is None:
+            self._vf, self._wf, self._ff = list(v), list(w), fm
+            return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
+        vf, wf, ff = self._vf, self._wf, self._ff
+        idt = 1.0 / self.dt
+        # filtered derivatives: (x_f[k] − x_f[k−1]) / dt = α (x − x_f[k−1]) / dt
+        ax, ay, az = al * (v[0] - vf[0]) * idt, al * (v[1] - vf[1]) * idt, al * (v[2] - vf[2]) * idt
+        dp, dq, dr = al * (w[0] - wf[0]) * idt, al * (w[1] - wf[1]) * idt, al * (w[2] - wf[2]) * idt
+        for i in range(3):
+            vf[i] += al * (v[i] - vf[i])
+            wf[i] += al * (w[i] - wf[i])
+        for i in range(4):
+            ff[i] += al * (fm[i] - ff[i])
+        # frozen on the ground, at low thrust, and while the allocation clipped the commands
+        # (the applied-thrust model is least sure then), as the adaptive law is
+        G_ok = not saturated and height > G.min_height_m and min(ff) > G.min_thrust_frac * self.hover
+        if not G_ok:
+            self._holdoff = G.holdoff_ticks
+            return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
+        if self._holdoff > 0:  # the filters settle on the new regime first
+            self._holdoff -= 1
+            return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
+        qw, qx, qy, qz = q
+        e3x, e3y, e3z = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+        m, K = P.m, P.K
+        u = (m * ax + K[0] * vf[0]) * e3x + (m * ay + K[1] * vf[1]) * e3y + (m * (az + P.g) + K[2] * vf[2]) * e3z
+        Jx, Jy, Jz = P.Jx, P.Jy, P.Jz
+        p_, q_, r_ = wf
+        tx = Jx * dp + (Jz - Jy) * q_ * r_
+        ty = Jy * dq + (Jx - Jz) * p_ * r_
+        tz = Jz * dr + (Jy - Jx) * p_ * q_
+        Li = self.Linv
+        dtq = G.q * self.dt
+        rho, var, rr = self.rho, self.var, self.r
+        for i in range(4):
+            row = Li[i]
+            x = row[0] * u + row[1] * tx + row[2] * ty + row[3] * tz
+            z = x / ff[i]
+            # scalar Kalman filter, ρ a random walk
+            pv = var[i] + dtq
+            innov = z - rho[i]
+            # a step (a fault's onset or end) shows as innovations that agree in sign: their
+            # running mean beyond 5σ of what noise gives re-opens the variance to the jump
+            mi = self.mean_innov[i] = self.mean_innov[i] + G.jump_beta * (innov - self.mean_innov[i])
+            if mi * mi > self._jump2 * (rr[i] * self._n_eff_inv + pv):
+                pv = max(pv, mi * mi)
+                self.mean_innov[i] = 0.0
+            else:
+                rr[i] = max(G.r_floor, rr[i] + G.r_alpha * (innov * innov - rr[i]))
+            k = pv / (pv + rr[i])
+            r = rho[i] + k * innov
+            rho[i] = 0.0 if r < 0.0 else 1.0 if r > 1.0 else r
+            var[i] = (1.0 - k) * pv
+        return WrenchEstimate(list(rho), [math.sqrt(x) for x in var], True)

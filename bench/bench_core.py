@@ -1,4 +1,4 @@
-"""Core speed benchmark: controller tick, physics step, in-process paper mission.
+"""Core speed benchmark: controller tick, physics step, wrench estimator, in-process paper mission.
 
 Prints medians over repeats (the machines are noisy) and the ratio to each
 target; `--json PATH` writes the figures for comparison over time.
@@ -58,6 +58,31 @@ def bench_tick(ms, n: int = 5000, repeats: int = 7) -> tuple[list[float], list[f
     return meds, p99s
 
 
+def bench_estimator(ms, n: int = 20000, repeats: int = 7) -> list[float]:
+    """Per-update µs of the wrench estimator on the recorded states of a paper run (issue #7: ≤ 20 µs)."""
+    from companion.estimation.wrench import WrenchEstimator
+
+    r = run_mission(ms)
+    L = r.log
+    v, q, w, z = L["v"], L["p"][:, 2], L["rho"], L["f_act"]
+    eul = L["euler"]
+    from companion.frames import euler_to_quat
+
+    states = [(tuple(v[k]), euler_to_quat(*eul[k]), (0.01, -0.02, 0.005), float(q[k]), list(z[k]))
+              for k in range(min(n, len(v)))]  # fmt: skip
+    meds = []
+    for _ in range(repeats):
+        est = WrenchEstimator(ms.vehicle, 1.0 / ms.controller.ftc_rate_hz)
+        times = []
+        for s in states:
+            t0 = time.perf_counter()
+            est.update(*s)
+            times.append(time.perf_counter() - t0)
+        times.sort()
+        meds.append(times[len(times) // 2] * 1e6)
+    return meds
+
+
 def bench_mission(ms, repeats: int = 3) -> list[float]:
     rtf = []
     for _ in range(repeats):
@@ -76,12 +101,14 @@ def main() -> None:
     step = statistics.median(bench_step(ms, repeats=rep))
     meds, p99s = bench_tick(ms, repeats=rep)
     tick, tick99 = statistics.median(meds), statistics.median(p99s)
+    est = statistics.median(bench_estimator(ms, repeats=rep))
     rtfs = bench_mission(ms, repeats=1 if a.quick else 5)
     rtf = statistics.median(rtfs)
     rows = [
         ("controller tick median", f"{tick:.1f} µs", "≤ 50 µs", 50.0 / tick),
         ("controller tick p99", f"{tick99:.1f} µs", "", None),
         ("physics step (RK4) median", f"{step:.1f} µs", "≤ 20 µs", 20.0 / step),
+        ("wrench estimator update", f"{est:.1f} µs", "≤ 20 µs", 20.0 / est),
         ("paper mission in-process", f"{rtf:.1f}× real time", "≥ 50×", rtf / 50.0),
         ("  (range over runs)", f"{min(rtfs):.1f}–{max(rtfs):.1f}×", "", None),
     ]
@@ -95,6 +122,7 @@ def main() -> None:
                     "tick_median_us": tick,
                     "tick_p99_us": tick99,
                     "step_median_us": step,
+                    "estimator_update_median_us": est,
                     "mission_real_time_factor": rtf,
                 },
                 indent=2,

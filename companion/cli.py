@@ -213,12 +213,21 @@ def cmd_mission_compare(a: argparse.Namespace) -> int:
     ms = _load(a.mission)
     if a.seed is not None:
         ms = replace(ms, seed=a.seed)
-    variants = a.variants or list(VARIANTS)
     results = {}
-    for v in variants:
-        r, m = _run_one(ms, v, a.quiet, a.in_process)
-        m["passed"] = all(ok for _, ok, _ in evaluate(m, r))
-        results[v] = m
+    if a.rho_sources:
+        # the improved variant with each source of the FTC's ρ̂, side by side
+        variants = [f"ρ̂ {src}" for src in a.rho_sources]
+        for src, label in zip(a.rho_sources, variants):
+            msv = replace(ms, controller=replace(ms.controller, rho_source=src))
+            r, m = _run_one(msv, "improved", a.quiet, a.in_process)
+            m["passed"] = all(ok for _, ok, _ in evaluate(m, r))
+            results[label] = m
+    else:
+        variants = a.variants or list(VARIANTS)
+        for v in variants:
+            r, m = _run_one(ms, v, a.quiet, a.in_process)
+            m["passed"] = all(ok for _, ok, _ in evaluate(m, r))
+            results[v] = m
     labels = [k for k, _ in metrics_rows(results[variants[0]])] + ["passes mission criteria"]
     cols = {v: [x for _, x in metrics_rows(results[v])] + [_fmt(results[v]["passed"])] for v in variants}
     print(f"mission {ms.name} · seed {ms.seed}")
@@ -415,6 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cmp_.add_argument("mission", metavar="MISSION.toml")
     cmp_.add_argument("--variants", nargs="+", choices=VARIANTS, help="subset of variants (default: all four)")
+    cmp_.add_argument("--rho-sources", nargs="+", choices=("adaptive", "wrench", "fused"), metavar="SOURCE",
+                      help="instead of variants: the improved variant with each source of the FTC's ρ̂ "
+                      "(adaptive, wrench, fused)")  # fmt: skip
     cmp_.add_argument("--json", metavar="PATH", help="write every variant's metrics as JSON")
     cmp_.add_argument("--seed", type=int, help="override the mission's noise seed")
     cmp_.add_argument("--quiet", action="store_true", help="no progress output")

@@ -101,7 +101,7 @@ class Controller:
         phi, theta, psi = quat_to_euler(s.q)
         eta = (s.p[2], phi, theta, psi)
         omega = (s.v[2], s.omega[0], s.omega[1], s.omega[2])
-        we = self.wrench.update(s.v, s.q, s.omega, s.p[2], self.ftc.f_applied, self._saturated)
+        we = self.wrench.update(s.v, s.q, s.omega, s.p[2], self.ftc.f_applied)
         if self.C.rho_source == "wrench" and self.C.adapt_rho:
             self.ftc.rho_hat = list(we.rho)
         out = self.ftc.update(s.t, eta, omega, (ref.p_d[2], att.phi_d, att.theta_d, psi_d))

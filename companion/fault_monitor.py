@@ -19,6 +19,8 @@ class FaultMonitor:
 
     def update(self, t: float, rho: list[float], sd: list[float]) -> list[tuple[str, int, str]]:
         """→ [(kind "fault"|"recovered", motor index, text)] for this tick."""
+        if not self.faulty and not self._since and min(rho) >= self.threshold:
+            return []  # the common case, cheaply
         out = []
         for i, (r, s) in enumerate(zip(rho, sd)):
             if i in self.faulty:

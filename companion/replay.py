@@ -18,8 +18,10 @@ from companion.adapter import StateAdapter
 from companion.controller import Controller
 from companion.direct import sidecar_path
 from companion.estimation.passive import PassiveEstimate, estimate_absolute, estimate_relative
+from companion.fault_monitor import FaultMonitor
 from companion.logs.flightlog import FlightLog, StateSeries
 from companion.logs.tlog_reader import LogError, TlogFile, dialect, read_tlog
+from companion.mission.metrics import estimate_convergence
 from companion.mission.model import Mission
 from companion.mission.schema import ConfigError, load_mission
 from companion.reference import ReferenceGenerator
@@ -54,6 +56,9 @@ class RerunResult:
     u: np.ndarray  # (N, 4) normalized commands
     z3: np.ndarray  # (N,) |p − p_d|
     z4: np.ndarray  # (N,) |z4|
+    rho_w: np.ndarray  # (N, 4) the wrench estimate (what RHO1..4 carried)
+    rho_sd: np.ndarray  # (N, 4) its σ
+    events: list[tuple[float, str]]  # fault events from the estimate
     actuator_compared: int = 0
     actuator_mismatches: int = 0
     actuator_max_abs_diff: float = 0.0
@@ -150,7 +155,8 @@ def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
     P, C = ms.vehicle, ms.controller
     ctrl = Controller(P, C, ms.obstacles)
     adapter = StateAdapter()
-    t, rho, u, z3, z4 = [], [], [], [], []
+    t, rho, u, z3, z4, rho_w, sd, events = [], [], [], [], [], [], [], []
+    monitor = FaultMonitor()
     by_us: dict[int, list[float]] = {}
     rho_by_ms: dict[int, tuple] = {}
     sent_u: dict[int, list[float]] = {}
@@ -179,9 +185,13 @@ def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
         u.append(cmd)
         z3.append(math.dist(st.p, step.ref.p_d))
         z4.append(math.sqrt(sum(x * x for x in step.ftc.z4)))
+        rho_w.append(step.wrench.rho)
+        sd.append(step.wrench.sd)
+        events += [(st.t, text) for _, _, text in monitor.update(st.t, step.wrench.rho, step.wrench.sd)]
     if not sent_u or not t:
         return None
-    r = RerunResult(np.array(t), np.array(rho), np.array(u), np.array(z3), np.array(z4))
+    r = RerunResult(np.array(t), np.array(rho), np.array(u), np.array(z3), np.array(z4), np.array(rho_w),
+                    np.array(sd), events)  # fmt: skip
     for us, rec in sent_u.items():
         mine = by_us.get(us)
         if mine is None:
@@ -291,7 +301,9 @@ def summary(r: ReplayResult) -> dict:
                         "actuator_mismatches": rr.actuator_mismatches,
                         "actuator_max_abs_diff": rr.actuator_max_abs_diff, "rho_compared": rr.rho_compared,
                         "rho_mismatches": rr.rho_mismatches, "rho_max_abs_diff": rr.rho_max_abs_diff,
-                        "identical": rr.identical,
+                        "identical": rr.identical, "fault_events": rr.events,
+                        "estimate_convergence": estimate_convergence(
+                            rr.t, np.array([r.mission.faults.rho(float(x)) for x in rr.t]), rr.rho_w, r.mission),
                         "rho_hat_final": [round(float(x), 6) for x in rr.rho_hat[-1]]}  # fmt: skip
     return out
 

@@ -17,7 +17,7 @@ invertible for a quadrotor; f_a are the applied thrusts, all positive in flight)
   per second). Its measurement noise is learned from the innovations, and its
   variance is the published confidence. A step (a fault's onset or end) shows as
   innovations that agree in sign: when their running mean exceeds 5σ of what noise
-  alone gives, the variance re-opens to the jump. The estimate then follows in a few
+  alone gives, and 0.08, the variance re-opens to the jump. The estimate then follows in a few
   tenths of a second and still stays smooth in steady flight. The estimate is bounded to [0, 1], frozen on
   the ground and while any applied thrust is too small to divide by.
 
@@ -35,7 +35,7 @@ from companion.vehicle import VehicleParams, effectiveness_matrix, invert4
 @dataclass(frozen=True)
 class WrenchGains:
     cutoff_hz: float = 15.0  # low-pass on v, ω and the applied thrusts before differentiating
-    q: float = 0.001  # random-walk variance growth of ρ (1/s): how fast a fault is believed
+    q: float = 0.0003  # random-walk variance growth of ρ (1/s): how fast a fault is believed
     r_init: float = 0.05  # initial measurement variance of one sample's ρ_i
     r_alpha: float = 0.01  # learning rate of the measurement variance (per sample)
     r_floor: float = 1e-4
@@ -43,7 +43,8 @@ class WrenchGains:
     min_height_m: float = 0.3  # and on the ground
     fused_pull: float = 4.0  # 1/s: how hard the fused adaptive law is pulled to the estimate
     jump_beta: float = 0.02  # running-mean rate of the innovations for step detection
-    jump_sigmas: float = 5.0  # how far beyond noise that mean must be
+    jump_sigmas: float = 5.0  # how far beyond noise that mean must be …
+    jump_min: float = 0.08  # … and how large (a step worth reporting, not estimator noise)
     holdoff_ticks: int = 10  # updates skipped after a freeze (saturation, ground) ends
 
 
@@ -68,6 +69,7 @@ class WrenchEstimator:
         self._n_eff_inv = self.G.jump_beta / (2.0 - self.G.jump_beta)  # variance ratio of the running mean
         self._jump2 = self.G.jump_sigmas**2
         self._holdoff = 0
+        self._idt = 1.0 / dt
         self.hover = params.m * params.g / 4.0
         self._vf: list[float] | None = None  # filtered velocity (world), rates (body), thrusts
         self._wf: list[float] | None = None
@@ -82,22 +84,28 @@ class WrenchEstimator:
         before its update this tick); `saturated`: the allocation clipped those commands."""
         G, P, al = self.G, self.P, self.alpha
         fp = self._fa_prev or f_applied
-        self._fa_prev = list(f_applied)
+        self._fa_prev = f_applied[:]
         fm = [0.5 * (fp[0] + f_applied[0]), 0.5 * (fp[1] + f_applied[1]), 0.5 * (fp[2] + f_applied[2]),
               0.5 * (fp[3] + f_applied[3])]  # fmt: skip
         if self._vf is None:
             self._vf, self._wf, self._ff = list(v), list(w), fm
             return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
         vf, wf, ff = self._vf, self._wf, self._ff
-        idt = 1.0 / self.dt
-        # filtered derivatives: (x_f[k] − x_f[k−1]) / dt = α (x − x_f[k−1]) / dt
-        ax, ay, az = al * (v[0] - vf[0]) * idt, al * (v[1] - vf[1]) * idt, al * (v[2] - vf[2]) * idt
-        dp, dq, dr = al * (w[0] - wf[0]) * idt, al * (w[1] - wf[1]) * idt, al * (w[2] - wf[2]) * idt
-        for i in range(3):
-            vf[i] += al * (v[i] - vf[i])
-            wf[i] += al * (w[i] - wf[i])
-        for i in range(4):
-            ff[i] += al * (fm[i] - ff[i])
+        # filtered derivatives: (x_f[k] − x_f[k−1]) / dt = α (x − x_f[k−1]) / dt, then x_f[k]
+        d0, d1, d2 = al * (v[0] - vf[0]), al * (v[1] - vf[1]), al * (v[2] - vf[2])
+        e0, e1, e2 = al * (w[0] - wf[0]), al * (w[1] - wf[1]), al * (w[2] - wf[2])
+        idt = self._idt
+        ax, ay, az, dp, dq, dr = d0 * idt, d1 * idt, d2 * idt, e0 * idt, e1 * idt, e2 * idt
+        vf[0] += d0
+        vf[1] += d1
+        vf[2] += d2
+        wf[0] += e0
+        wf[1] += e1
+        wf[2] += e2
+        ff[0] += al * (fm[0] - ff[0])
+        ff[1] += al * (fm[1] - ff[1])
+        ff[2] += al * (fm[2] - ff[2])
+        ff[3] += al * (fm[3] - ff[3])
         # frozen on the ground, at low thrust, and while the allocation clipped the commands
         # (the applied-thrust model is least sure then), as the adaptive law is
         G_ok = not saturated and height > G.min_height_m and min(ff) > G.min_thrust_frac * self.hover
@@ -118,24 +126,27 @@ class WrenchEstimator:
         tz = Jz * dr + (Jy - Jx) * p_ * q_
         Li = self.Linv
         dtq = G.q * self.dt
-        rho, var, rr = self.rho, self.var, self.r
+        rho, var, rr, mean = self.rho, self.var, self.r, self.mean_innov
+        beta, jump2, nei, jmin, ra, rf = G.jump_beta, self._jump2, self._n_eff_inv, G.jump_min, G.r_alpha, G.r_floor
         for i in range(4):
             row = Li[i]
-            x = row[0] * u + row[1] * tx + row[2] * ty + row[3] * tz
-            z = x / ff[i]
+            z = (row[0] * u + row[1] * tx + row[2] * ty + row[3] * tz) / ff[i]
             # scalar Kalman filter, ρ a random walk
             pv = var[i] + dtq
             innov = z - rho[i]
             # a step (a fault's onset or end) shows as innovations that agree in sign: their
-            # running mean beyond 5σ of what noise gives re-opens the variance to the jump
-            mi = self.mean_innov[i] = self.mean_innov[i] + G.jump_beta * (innov - self.mean_innov[i])
-            if mi * mi > self._jump2 * (rr[i] * self._n_eff_inv + pv):
-                pv = max(pv, mi * mi)
-                self.mean_innov[i] = 0.0
+            # running mean beyond 5σ of what noise gives (and above jump_min) re-opens the variance
+            mi = mean[i] = mean[i] + beta * (innov - mean[i])
+            r_i = rr[i]
+            if mi * mi > jump2 * (r_i * nei + pv) and (mi > jmin or mi < -jmin):
+                pv = pv if pv > mi * mi else mi * mi
+                mean[i] = 0.0
             else:
-                rr[i] = max(G.r_floor, rr[i] + G.r_alpha * (innov * innov - rr[i]))
-            k = pv / (pv + rr[i])
+                r_i = r_i + ra * (innov * innov - r_i)
+                rr[i] = r_i = r_i if r_i > rf else rf
+            k = pv / (pv + r_i)
             r = rho[i] + k * innov
             rho[i] = 0.0 if r < 0.0 else 1.0 if r > 1.0 else r
             var[i] = (1.0 - k) * pv
-        return WrenchEstimate(list(rho), [math.sqrt(x) for x in var], True)
+        sq = math.sqrt
+        return WrenchEstimate(rho[:], [sq(var[0]), sq(var[1]), sq(var[2]), sq(var[3])], True)

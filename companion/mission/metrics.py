@@ -21,7 +21,7 @@ def _opt(x: float | None, nd: int = 6) -> float | None:
     return None if x is None else round(float(x), nd)
 
 
-def _estimate_convergence(t, rho, rho_w, ms) -> list[dict[str, Any]]:
+def estimate_convergence(t, rho, rho_w, ms) -> list[dict[str, Any]]:
     """For each change of the true ρ (a fault's onset or its end): how long until every
     motor's published estimate is within CONVERGE_TOL of the new ρ and stays there until
     the next change (None: it never settles)."""
@@ -76,7 +76,7 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
     rejoin_t = float(t[rej[0]]) if len(rej) else None
     rms_after = float(np.sqrt(np.mean(z1[rej[0] :] ** 2))) if len(rej) else None
 
-    est = _estimate_convergence(t, L["rho"], L["rho_w"], ms)
+    est = estimate_convergence(t, L["rho"], L["rho_w"], ms)
     fault_events = [(float(te), text) for te, text in r.events if text.startswith("motor ")]
     windows = []
     conv: list[dict[str, Any]] = []

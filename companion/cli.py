@@ -307,6 +307,12 @@ def cmd_replay(a: argparse.Namespace) -> int:
             e = s[key]
             print(f"  ρ̂ {e['mode']} (median over the last third): {_fmt(e['median_last_third'])}; "
                   f"weakest motor {e['weakest_motor']}")  # fmt: skip
+    if "wrench" in s:
+        wr = s["wrench"]
+        print(f"  wrench estimate (online) final {_fmt(wr['final'])} ± {_fmt(wr['sd_final'])}; "
+              f"{len(wr['fault_events'])} fault event(s)")  # fmt: skip
+        for te, text in wr["fault_events"][:10]:
+            print(f"    [{te:7.2f} s] {text}")
     if "planner" in s:
         pl = s["planner"]
         print(f"planner (goal: {pl['goal']}): min surface clearance {_fmt(pl['min_surface_clearance_m'])} m, "

@@ -18,6 +18,7 @@ from companion.adapter import StateAdapter
 from companion.controller import Controller
 from companion.direct import sidecar_path
 from companion.estimation.passive import PassiveEstimate, estimate_absolute, estimate_relative
+from companion.estimation.wrench import WrenchEstimator
 from companion.fault_monitor import FaultMonitor
 from companion.logs.flightlog import FlightLog, StateSeries
 from companion.logs.tlog_reader import LogError, TlogFile, dialect, read_tlog
@@ -82,6 +83,36 @@ class ReplayResult:
     rerun: RerunResult | None
     estimator_note: str
     by_sender: dict[str, int] = field(default_factory=dict)
+    wrench: WrenchReplay | None = None  # the online wrench estimator along the recorded flight
+
+
+@dataclass
+class WrenchReplay:
+    t: np.ndarray
+    rho: np.ndarray  # (N, 4)
+    sd: np.ndarray  # (N, 4)
+    events: list[tuple[float, str]]
+
+
+def wrench_along(state: StateSeries, motors, P) -> WrenchReplay:
+    """The live wrench estimator and fault monitor over a recorded flight (any vehicle
+    with a known model): commands through the thrust curve and lag, then the same
+    update the companion runs each tick."""
+    from companion.estimation.passive import applied_thrusts
+
+    t = state.t
+    f_a = applied_thrusts(motors, t, P)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.004
+    est = WrenchEstimator(P, dt)
+    mon = FaultMonitor()
+    rho, sd, events = [], [], []
+    for k in range(len(t)):
+        e = est.update(tuple(state.v[k]), tuple(state.q[k]), tuple(state.omega[k]), float(state.p[k, 2]),
+                       list(f_a[k - 1] if k else f_a[0]))  # fmt: skip
+        rho.append(e.rho)
+        sd.append(e.sd)
+        events += [(float(t[k]), text) for _, _, text in mon.update(float(t[k]), e.rho, e.sd)]
+    return WrenchReplay(t, np.array(rho), np.array(sd), events)
 
 
 def _find_mission(path: Path, mission_path: str | None) -> tuple[Mission | None, str, dict]:
@@ -244,12 +275,14 @@ def replay(path: str | Path, mission_path: str | None = None, estimator: str = "
             notes.append(f"adaptive law: re-ran this companion's controller on {len(rerun.t)} recorded states")
     if estimator == "adaptive" and rerun is None:
         notes.append("adaptive re-run not possible (needs this companion's direct-mode log and its mission)")
-    est = rel = None
+    est = rel = wrench = None
     if log.motors is not None:
         expo = ms.vehicle.thrust_curve_k if ms is not None else _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5)
         rel = estimate_relative(log.motors, log.state, thrust_curve_k=expo)
         if ms is not None and log.state is not None and estimator != "relative":
             est = estimate_absolute(log.state, log.motors, ms.vehicle)
+            wrench = wrench_along(log.state, log.motors, ms.vehicle)
+            notes.append(f"wrench estimator (online, as flown): {len(wrench.events)} fault event(s)")
         else:
             est = rel
         notes.append(f"passive estimator, {est.note}")
@@ -259,7 +292,7 @@ def replay(path: str | Path, mission_path: str | None = None, estimator: str = "
     if ms is not None and log.state is not None and len(log.state) > 1:
         aligned = own or bool(meta)
         planner = planner_along(log.state, ms, aligned)
-    return ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender)
+    return ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender, wrench)
 
 
 def summary(r: ReplayResult) -> dict:
@@ -288,6 +321,13 @@ def summary(r: ReplayResult) -> dict:
         out[key] = {"mode": e.mode, "note": e.note, "median_last_third": [None if np.isnan(x) else round(float(x), 4)
                                                                            for x in med],
                     "weakest_motor": None if w is None else w + 1}  # fmt: skip
+    if r.wrench is not None:
+        wr = r.wrench
+        out["wrench"] = {"final": [round(float(x), 4) for x in wr.rho[-1]],
+                         "sd_final": [round(float(x), 4) for x in wr.sd[-1]], "fault_events": wr.events}  # fmt: skip
+        if r.mission is not None and r.mission.faults.windows:
+            true = np.array([r.mission.faults.rho(float(x)) for x in wr.t])
+            out["wrench"]["estimate_convergence"] = estimate_convergence(wr.t, true, wr.rho, r.mission)
     if r.planner is not None:
         pl = r.planner
         mins = [float(np.min(pl.clearance[:, i])) if len(pl.t) else None for i in range(pl.clearance.shape[1])]

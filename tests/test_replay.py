@@ -122,6 +122,11 @@ def test_passive_estimator_alone_finds_the_weak_motor_within_3_s(session):
     assert np.nanmax(np.abs(e.rho[before] - 1.0)) < 0.1
     assert r.relative.weakest() == 2  # motor 3 (0-based 2) is the weakest in relative mode
     assert summary(r)["relative"]["weakest_motor"] == 3
+    # the online wrench estimator over the same recording: the fault event and its ρ
+    wr = summary(r)["wrench"]
+    ((t_ev, text),) = wr["fault_events"]
+    assert 10.0 < t_ev < 10.5 and text.startswith("motor 3 effectiveness 0.6")
+    assert abs(wr["final"][2] - 0.6) < 0.05 and wr["estimate_convergence"][0]["settle_s"] < 2.0
 
 
 def test_rerun_reproduces_the_sessions_commands_and_rho_hat_bit_for_bit(session):

@@ -62,13 +62,11 @@ def bench_estimator(ms, n: int = 20000, repeats: int = 7) -> list[float]:
     """Per-update µs of the wrench estimator on the recorded states of a paper run (issue #7: ≤ 20 µs)."""
     from companion.estimation.wrench import WrenchEstimator
 
-    r = run_mission(ms)
-    L = r.log
-    v, q, w, z = L["v"], L["p"][:, 2], L["rho"], L["f_act"]
-    eul = L["euler"]
     from companion.frames import euler_to_quat
 
-    states = [(tuple(v[k]), euler_to_quat(*eul[k]), (0.01, -0.02, 0.005), float(q[k]), list(z[k]))
+    L = run_mission(ms).log
+    v, height, f_act, eul = L["v"], L["p"][:, 2], L["f_act"], L["euler"]
+    states = [(tuple(v[k]), euler_to_quat(*eul[k]), (0.01, -0.02, 0.005), float(height[k]), list(f_act[k]))
               for k in range(min(n, len(v)))]  # fmt: skip
     meds = []
     for _ in range(repeats):

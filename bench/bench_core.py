@@ -61,7 +61,6 @@ def bench_tick(ms, n: int = 5000, repeats: int = 7) -> tuple[list[float], list[f
 def bench_estimator(ms, n: int = 20000, repeats: int = 7) -> list[float]:
     """Per-update µs of the wrench estimator on the recorded states of a paper run (issue #7: ≤ 20 µs)."""
     from companion.estimation.wrench import WrenchEstimator
-
     from companion.frames import euler_to_quat
 
     L = run_mission(ms).log

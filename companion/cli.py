@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from companion import signals
+from companion.controller import RHO_SOURCES
 from companion.mission.metrics import compute_metrics, evaluate
 from companion.mission.model import VARIANTS, Mission
 from companion.mission.runner import RunResult, run_mission
@@ -430,7 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cmp_.add_argument("mission", metavar="MISSION.toml")
     cmp_.add_argument("--variants", nargs="+", choices=VARIANTS, help="subset of variants (default: all four)")
-    cmp_.add_argument("--rho-sources", nargs="+", choices=("adaptive", "wrench", "fused"), metavar="SOURCE",
+    cmp_.add_argument("--rho-sources", nargs="+", choices=RHO_SOURCES, metavar="SOURCE",
                       help="instead of variants: the improved variant with each source of the FTC's ρ̂ "
                       "(adaptive, wrench, fused)")  # fmt: skip
     cmp_.add_argument("--json", metavar="PATH", help="write every variant's metrics as JSON")

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.apf import APFGains, Obstacle
-from companion.controller import ControllerConfig
+from companion.controller import RHO_SOURCES, ControllerConfig
 from companion.estimation.wrench import WrenchGains
 from companion.ftc import FTCGains
 from companion.mission.model import Criteria, HeightLimit, Mission
@@ -179,7 +179,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
     },
     "rates": {"ftc_hz": num(10.0, 5000.0), "apf_hz": num(1.0, 5000.0)},
     "estimator": {
-        "rho_source": string(("adaptive", "wrench", "fused")),
+        "rho_source": string(RHO_SOURCES),
         "cutoff_hz": num(0.0, lo_open=True),
         "q": num(0.0, lo_open=True),
         "r_init": num(0.0, lo_open=True),

@@ -174,16 +174,16 @@ def run_direct(
                 if out is not None and us >= next_pub:
                     next_pub += PUBLISH_PERIOD_US
                     boot_ms = us // 1000
-                    # the published estimate is the wrench estimator's, with its confidence
-                    for i, v in enumerate(step.wrench.rho):
-                        out.send(mavlink.MAVLink_named_value_float_message(boot_ms, f"RHO{i + 1}".encode(), v))
-                    for i, v in enumerate(step.wrench.sd):
-                        out.send(mavlink.MAVLink_named_value_float_message(boot_ms, f"RHOSD{i + 1}".encode(), v))
-                    for i, v in enumerate(step.ftc.dbar_hat):
-                        out.send(mavlink.MAVLink_named_value_float_message(boot_ms, f"DBAR{i + 1}".encode(), v))
+                    # the published estimate is the wrench estimator's, with its confidence; one
+                    # datagram for the lot (a GCS reads several messages per datagram)
+                    nvf = mavlink.MAVLink_named_value_float_message
+                    pub = [nvf(boot_ms, f"RHO{i + 1}".encode(), v) for i, v in enumerate(step.wrench.rho)]
+                    pub += [nvf(boot_ms, f"RHOSD{i + 1}".encode(), v) for i, v in enumerate(step.wrench.sd)]
+                    pub += [nvf(boot_ms, f"DBAR{i + 1}".encode(), v) for i, v in enumerate(step.ftc.dbar_hat)]
                     # RHO_HAT: the estimate (4), its σ (4), D̄̂ (4), the ρ̂ the FTC uses (4)
                     data = [*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat, *step.ftc.rho_hat]
-                    out.send(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 16)))
+                    pub.append(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 16)))
+                    out.send(*pub)
                 if out is not None and us >= next_hb:
                     next_hb += HEARTBEAT_PERIOD_US
                     out.send(heartbeat)

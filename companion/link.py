@@ -105,6 +105,7 @@ class UdpEndpoint:
         # messages from (system, component) pairs outside `allowed` are dropped (None: any)
         self.lock_peer = True
         self.allowed: set[tuple[int, int]] | None = None
+        self.peer_types: set[str] | None = None  # message types that may introduce a peer (None: any)
         self.signing = False
         self.max_datagram = 16384
         self._route_key = None
@@ -179,7 +180,10 @@ class UdpEndpoint:
         stats.rx_datagrams += 1
         if self.peer is None:
             out = self._ingest(data)
-            if out:  # the peer is whoever first sends a valid message from an allowed sender
+            types = self.peer_types
+            if types is not None:  # only an introduction (e.g. a HEARTBEAT) makes a peer
+                out = [m for m in out if m.get_type() in types]
+            if out:  # the peer is whoever first sends such a valid message from an allowed sender
                 self.peer = addr
             return out
         if self.lock_peer and addr != self.peer:

@@ -66,6 +66,10 @@ class LockstepServer:
         if not tcp:
             self.link.spin_s = 0.002  # see UdpEndpoint.spin_s
         self.link.fast_ids = frozenset({px4_api.mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS})
+        # a flight stack introduces itself with a HEARTBEAT (PX4 SITL and the companion do);
+        # anything else sent first, by anyone, does not make its sender the peer
+        if not tcp:
+            self.link.peer_types = {"HEARTBEAT"}
         self.peer_timeout_s = peer_timeout_s
         self.step_timeout_s = step_timeout_s
         self.truth = TruthLog()
@@ -175,6 +179,7 @@ class LockstepServer:
             first = self.link.recv(min(left, 1.0))
             if first and self.link.allowed is None:  # commands only from whoever introduced itself
                 self.link.allowed = {(first[0].get_srcSystem(), first[0].get_srcComponent())}
+        self.link.peer_types = None
         n_ticks = int(round(ms.duration_s * 1e6 / eng.interval_us)) + 1
         self._t0 = time.perf_counter()
         completed = False

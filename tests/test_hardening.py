@@ -306,3 +306,24 @@ def test_a_killed_mission_keeps_its_tlog_and_summary(tmp_path, sig):
     r = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(tlog), "--quiet"], capture_output=True,
                        text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0 and "identical" in r.stdout
+
+
+def test_a_stranger_sending_first_does_not_become_sim_bridges_peer():
+    """Actuator commands sent to the lockstep port before the companion's heartbeat are not
+    an introduction: the companion still flies the mission, and nothing the stranger sent counts."""
+    from companion.direct import run_direct
+    from companion.mission.udp_runner import sim_bridge_process
+
+    ms = replace(load_mission(PAPER), duration_s=2.0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    try:
+        with sim_bridge_process(ms) as (proc, port):
+            for _ in range(50):
+                m = mavlink.MAVLink_hil_actuator_controls_message(0, [1.0, 0.0, 0.0, 0.0] + [0.0] * 12, 128, 1)
+                tx.sendto(m.pack(mav), ("127.0.0.1", port))
+            res = run_direct(ms, "improved", ("127.0.0.1", port))
+            proc.wait(timeout=30)
+    finally:
+        tx.close()
+    assert res.completed and proc.returncode == 0

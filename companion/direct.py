@@ -30,6 +30,7 @@ MODE_ARMED = 128
 FLAG_LOCKSTEP = 1
 PUBLISH_PERIOD_US = 100_000  # 10 Hz
 HEARTBEAT_PERIOD_US = 1_000_000
+HELLO_PERIOD_S = 0.1  # the introduction to the simulator is repeated until state arrives
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _PAD12 = [0.0] * 12
 
@@ -111,6 +112,7 @@ def run_direct(
     next_progress = 1_000_000
     shown = 0
     fs_cfg = failsafe or FailsafeConfig()
+    next_hello = perf() + HELLO_PERIOD_S
     last_state_wall = perf()
     failsafe_since: float | None = None
     next_resend = 0.0
@@ -121,7 +123,9 @@ def run_direct(
     try:
         while True:
             now = perf()
-            if failsafe_since is None:
+            if not res.rows:
+                wait = next_hello - now
+            elif failsafe_since is None:
                 wait = last_state_wall + fs_cfg.link_timeout_s - now
             else:
                 wait = next_resend - now
@@ -202,6 +206,11 @@ def run_direct(
                 if out is not None:
                     out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
                 raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
+            if not res.rows:  # no state yet: the hello may have been lost, say it again
+                if now >= next_hello:
+                    link.send(heartbeat)
+                    next_hello = now + HELLO_PERIOD_S
+                continue
             if lost > fs_cfg.link_timeout_s:
                 if failsafe_since is None:
                     failsafe_since = now

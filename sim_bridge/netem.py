@@ -31,9 +31,11 @@ class ProxyStats:
 class UdpProxy:
     def __init__(self, target: tuple[str, int], listen: tuple[str, int] = ("127.0.0.1", 0), loss: float = 0.0,
                  jitter_s: tuple[float, float] = (0.0, 0.0), seed: int = 1,
-                 outage_after: int | None = None, outage_s: float = 0.0) -> None:  # fmt: skip
+                 outage_after: int | None = None, outage_s: float = 0.0,
+                 start_outage_s: float = 0.0) -> None:  # fmt: skip
         """outage_after: after this many datagrams forwarded to the client, drop everything
-        both ways for outage_s (a deterministic trigger for a mid-mission link loss)."""
+        both ways for outage_s (a deterministic trigger for a mid-mission link loss);
+        start_outage_s: drop everything for this long from the start."""
         if not 0.0 <= loss < 1.0:
             raise ValueError(f"loss {loss:g}: a fraction in [0, 1)")
         if jitter_s[0] < 0 or jitter_s[1] < jitter_s[0]:
@@ -48,6 +50,7 @@ class UdpProxy:
         self.rng = random.Random(seed)
         self.outage_after, self.outage_s = outage_after, outage_s
         self.outage_until = 0.0
+        self.start_outage_s = start_outage_s
         self.stats = ProxyStats()
         self._queue: list[tuple[float, int, str, bytes]] = []
         self._n = 0
@@ -116,6 +119,8 @@ class UdpProxy:
                     self._schedule(TO_CLIENT, data, now)
 
     def start(self) -> UdpProxy:
+        if self.start_outage_s > 0.0:
+            self.outage_until = time.monotonic() + self.start_outage_s
         self._thread = threading.Thread(target=self._run, name="udp-proxy", daemon=True)
         self._thread.start()
         return self

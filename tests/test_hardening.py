@@ -327,3 +327,10 @@ def test_a_stranger_sending_first_does_not_become_sim_bridges_peer():
     finally:
         tx.close()
     assert res.completed and proc.returncode == 0
+
+
+def test_a_lost_hello_is_repeated_until_state_arrives():
+    """The proxy drops the companion's first datagrams (its hello heartbeat): it says hello
+    again, and the mission flies."""
+    r = run_mission_udp(replace(load_mission(PAPER), duration_s=1.0), proxy={"start_outage_s": 0.35})
+    assert r.completed and r.link["companion"]["proxy"]["dropped"][TO_SERVER] >= 1

@@ -17,6 +17,7 @@ from companion.mavfast import codec_for  # noqa: E402
 from companion.tlog import TlogWriter  # noqa: E402
 
 _crc = fastcrc.crc16.mcrf4xx
+RCVBUF_BYTES = 4 << 20  # the kernel caps it at net.core.rmem_max
 
 
 @dataclass
@@ -87,6 +88,10 @@ class UdpEndpoint:
         self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:  # room for bursts (a flood of junk must not push real batches out of the queue)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        except OSError:
+            pass
         if bind is not None:
             self.sock.bind(bind)
         self.peer = peer

@@ -52,6 +52,7 @@ class UdpProxy:
         self.outage_until = 0.0
         self.start_outage_s = start_outage_s
         self.stats = ProxyStats()
+        self.tap = None  # tap(direction, datagram) after each forward: lets a test act on what passes
         self._queue: list[tuple[float, int, str, bytes]] = []
         self._n = 0
         self._lock = threading.Lock()
@@ -95,6 +96,8 @@ class UdpProxy:
                 self.outage_until = time.monotonic() + self.outage_s
                 self.stats.outages += 1
         self.stats.forwarded[direction] += 1
+        if self.tap is not None:
+            self.tap(direction, data)
 
     def _run(self) -> None:
         socks = [self.front, self.back]

@@ -190,39 +190,58 @@ def key_file(tmp_path):
     return k
 
 
-def _spoof_actuators(px, through_proxy: bool, signed_key: bytes | None = None):
-    """Full-thrust-on-motor-1 HIL_ACTUATOR_CONTROLS claiming to be the companion (1/191)."""
+def _spoofer(signed_key: bytes | None = None):
+    """A MAVLink 1/191 (the companion's ids) that commands full thrust on motor 1."""
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
     if signed_key is not None:
-        mav.signing.secret_key = bytes(32)  # a wrong key
+        mav.signing.secret_key = signed_key  # not the link's key
         mav.signing.sign_outgoing = True
+
+    def spoof(time_usec: int) -> bytes:
+        return mavlink.MAVLink_hil_actuator_controls_message(time_usec, [1.0, 0.0, 0.0, 0.0] + [0.0] * 12, 128,
+                                                             1).pack(mav)  # fmt: skip
+
+    return spoof
+
+
+def _spoof_from_elsewhere(px):
+    """3000 spoofs sent straight to sim-bridge's port from another socket."""
+    spoof = _spoofer()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     while px.client is None:
         time.sleep(0.001)
     for k in range(3000):
-        m = mavlink.MAVLink_hil_actuator_controls_message(k * 4000, [1.0, 0.0, 0.0, 0.0] + [0.0] * 12, 128, 1)
-        data = m.pack(mav)
-        if through_proxy:
-            px.inject(TO_SERVER, data)  # arrives from the peer's own address
-        else:
-            tx.sendto(data, px.target)
+        tx.sendto(spoof(k * 4000), px.target)
         time.sleep(0.0002)
     tx.close()
 
 
+def _spoof_through_the_proxy(px, signed_key: bytes | None = None):
+    """An attacker on the peer's path: for every batch sim-bridge sends, a spoofed answer
+    with that batch's time races the companion's real one (and arrives first)."""
+    spoof = _spoofer(signed_key)
+
+    def tap(direction: str, data: bytes) -> None:
+        msgid = data[7] | (data[8] << 8) | (data[9] << 16) if len(data) > 18 and data[0] == 0xFD else None
+        if direction == TO_CLIENT and msgid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:  # a batch opens with it
+            px.inject(TO_SERVER, spoof(int.from_bytes(data[10:18], "little")))
+
+    px.tap = tap
+
+
 def test_spoofed_actuators_from_a_foreign_address_are_ignored(clean):
-    r = run_mission_udp(load_mission(PAPER), proxy={}, during=lambda px: _spoof_actuators(px, False))
+    r = run_mission_udp(load_mission(PAPER), proxy={}, during=_spoof_from_elsewhere)
     assert r.link["simulator"]["link"]["rx_foreign"] >= 2900
     assert np.array_equal(r.log["p"], clean.log["p"])
 
 
 def test_spoofs_through_the_peers_path_take_effect_unsigned_and_not_signed(clean, key_file):
     ms = load_mission(PAPER)
-    unsigned = run_mission_udp(ms, proxy={}, during=lambda px: _spoof_actuators(px, True))
+    unsigned = run_mission_udp(ms, proxy={}, during=_spoof_through_the_proxy)
     assert not np.array_equal(unsigned.log["p"], clean.log["p"])  # without signing the spoof flies the vehicle
     signed_clean = run_mission_udp(ms, signing_key=str(key_file))
     signed = run_mission_udp(ms, signing_key=str(key_file), proxy={},
-                             during=lambda px: _spoof_actuators(px, True, signed_key=b"x"))  # fmt: skip
+                             during=lambda px: _spoof_through_the_proxy(px, signed_key=bytes(32)))  # fmt: skip
     assert np.array_equal(signed.log["p"], signed_clean.log["p"])  # with signing: no effect
     assert np.array_equal(signed_clean.log["p"], clean.log["p"])  # signing itself changes nothing
     assert signed.link["simulator"]["link"]["rx_sig_rejected"] >= 2900

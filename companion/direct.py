@@ -113,6 +113,7 @@ def run_direct(
     shown = 0
     fs_cfg = failsafe or FailsafeConfig()
     next_hello = perf() + HELLO_PERIOD_S
+    last_cmd = None
     last_state_wall = perf()
     failsafe_since: float | None = None
     next_resend = 0.0
@@ -137,6 +138,10 @@ def run_direct(
                     continue
                 got = True
                 last_state_wall = perf()
+                if res.rows and fields.time_usec == last_us:  # a repeated batch: our answer was lost
+                    if last_cmd is not None:
+                        link.send(last_cmd)
+                    continue
                 if failsafe_since is not None:
                     text = f"failsafe cleared: state back after {last_state_wall - failsafe_since:.2f} s"
                     res.events.append((fields.time_usec * 1e-6, text))
@@ -159,8 +164,9 @@ def run_direct(
                 u = encode_commands(f_out, P)
                 us = last_us = fields.time_usec
                 if us < end_us:
-                    link.send(mavlink.MAVLink_hil_actuator_controls_message(
-                        us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
+                    last_cmd = mavlink.MAVLink_hil_actuator_controls_message(us, u + _PAD12, MODE_ARMED,
+                                                                             FLAG_LOCKSTEP)  # fmt: skip
+                    link.send(last_cmd)
                 f_cmd = decode_commands(u, P)
                 res.rows.append(log_row(st.t, None, step, target, ms.faults.rho(st.t), f_cmd, _ZERO4, False,
                                         tick_s))  # fmt: skip

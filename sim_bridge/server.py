@@ -26,6 +26,7 @@ from sim_bridge.vehicle_face import VehicleFace
 MODE_ARMED = 128  # HIL_ACTUATOR_CONTROLS.mode: MAV_MODE_FLAG_SAFETY_ARMED
 FLAG_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS.flags bit 0
 GPS_PERIOD_US = 100_000  # 10 Hz
+RESEND_S = 0.2  # lockstep: repeat an unanswered batch this often (a healthy loopback answers in µs)
 
 
 class PeerTimeout(Exception):
@@ -82,6 +83,8 @@ class LockstepServer:
         self.miss_times: list[float] = []
         self._last_controls = None
         self._last_usec = -1
+        self._batch: list = []
+        self.resends = 0
         if allow is not None:
             self.link.allowed = set(allow)
         if signing_key is not None:
@@ -105,6 +108,7 @@ class LockstepServer:
             px4_api.hil_state_quaternion(us, tr.p, tr.v, tr.q, tr.omega, acc),
         ]
         self.link.send(*batch)
+        self._batch = batch
         if self.face is not None:
             self.face.tick(us, tr, ms.faults.rho(tr.t), self.armed)
         self.truth.t.append(tr.t)
@@ -134,14 +138,24 @@ class LockstepServer:
         return True
 
     def _await_controls(self):
-        deadline = time.monotonic() + self.step_timeout_s
+        """Lockstep: wait for the answer to the last batch. A batch (or its answer) lost on
+        the way is sent again every RESEND_S; a flight stack answers a repeat it has already
+        answered by repeating its command."""
+        now = time.monotonic()
+        deadline = now + self.step_timeout_s
+        resend = now + RESEND_S
         while True:
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            left = deadline - now
             if left <= 0:
                 raise PeerTimeout(
                     f"no HIL_ACTUATOR_CONTROLS for {self.step_timeout_s:g} s at t = {self.engine.t:.3f} s"
                 )
-            for msg in self.link.recv(left):
+            if now >= resend and self._batch:
+                self.link.send(*self._batch)
+                self.resends += 1
+                resend = now + RESEND_S
+            for msg in self.link.recv(min(left, max(resend - now, 0.001))):
                 if self._usable(msg):
                     return msg
 
@@ -196,7 +210,8 @@ class LockstepServer:
         summary = {"sim_time_s": eng.t, "wall_time_s": wall, "link": self.link.stats.as_dict(),
                    "mode": "lockstep" if self.speed is None else f"real time ×{self.speed:g}",
                    "deadline_misses": self.deadline_misses, "intervals": max(n - 1, 0),
-                   "deadline_miss_times_s": self.miss_times[:100], "completed": completed}  # fmt: skip
+                   "deadline_miss_times_s": self.miss_times[:100], "completed": completed,
+                   "batches_resent": self.resends}  # fmt: skip
         if truth_log is not None:
             self.truth.save(truth_log, eng, summary)
         self._close()

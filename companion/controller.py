@@ -71,7 +71,6 @@ class Controller:
             self.ftc.rho_target = self.wrench.rho
         self.tick = 0
         self._reanchored = False
-        self._saturated = False
 
     def f_total_max(self) -> float:
         """The lift the motors can give with zero torque, from ρ̂ (SPEC §5's Σ ρ̂_i f_max
@@ -107,5 +106,4 @@ class Controller:
         out = self.ftc.update(s.t, eta, omega, (ref.p_d[2], att.phi_d, att.theta_d, psi_d))
         self.ref.propagate(self.dt)
         self.tick += 1
-        self._saturated = out.alloc.saturated
         return ControlStep(out.f, ref, att, out, eta, we)

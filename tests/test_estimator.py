@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import mission_variant
 
 from companion.controller import Controller
 from companion.estimation.wrench import WrenchEstimator
@@ -80,13 +81,9 @@ def test_every_source_flies_both_missions_and_the_default_is_adaptive():
 
 
 def test_rho_source_is_validated():
-    bad = MISSIONS / "_test_bad_source.toml"  # beside the others: its includes resolve
-    bad.write_text(PAPER.read_text().replace("[criteria]", '[estimator]\nrho_source = "magic"\n\n[criteria]'))
-    try:
+    with mission_variant(PAPER, "[criteria]", '[estimator]\nrho_source = "magic"\n\n[criteria]', "bad_source") as bad:
         with pytest.raises(ConfigError, match="estimator.rho_source"):
             load_mission(bad)
-    finally:
-        bad.unlink()
 
 
 def test_monitor_needs_the_hold_time_and_a_band_clear_of_1():

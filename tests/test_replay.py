@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import mission_variant
 from pymavlink import mavutil
 
 from companion.cli import _Bar
@@ -140,13 +141,8 @@ def test_rerun_reproduces_the_sessions_commands_and_rho_hat_bit_for_bit(session)
 
 
 def test_a_changed_controller_is_caught_by_the_rerun(session, tmp_path):
-    text = HOVER.read_text().replace('"../gains/realistic.toml"', '"../gains/paper-ideal.toml"')
-    other = HOVER.parent / "_test_other_gains.toml"
-    other.write_text(text)
-    try:
+    with mission_variant(HOVER, '"../gains/realistic.toml"', '"../gains/paper-ideal.toml"', "other_gains") as other:
         r = replay(session, str(other))
-    finally:
-        other.unlink()
     assert r.rerun is not None and not r.rerun.identical and r.rerun.actuator_mismatches > 0
 
 
@@ -156,13 +152,8 @@ def test_planner_replay_reports_clearance_and_collisions(session):
     assert pl.goal == "the mission's target path" and pl.collisions == []
     assert 1.5 < np.min(pl.clearance[:, 0]) < 1.8  # the obstacle beside the cruise leg
     # the same recorded path against an obstacle placed on it: a collision, with its time
-    moved = HOVER.read_text().replace("x = 2.5\ny = 10.0", "x = 0.0\ny = 10.0")
-    blocked = HOVER.parent / "_test_blocked.toml"
-    blocked.write_text(moved)
-    try:
+    with mission_variant(HOVER, "x = 2.5\ny = 10.0", "x = 0.0\ny = 10.0", "blocked") as blocked:
         r2 = replay(session, str(blocked))
-    finally:
-        blocked.unlink()
     (c,) = r2.planner.collisions
     assert c["obstacle"] == 1 and 24.0 < c["t_start_s"] < 25.5 and c["min_clearance_m"] < -0.7
 

@@ -45,7 +45,7 @@ class WrenchGains:
     jump_beta: float = 0.02  # running-mean rate of the innovations for step detection
     jump_sigmas: float = 5.0  # how far beyond noise that mean must be …
     jump_min: float = 0.08  # … and how large (a step worth reporting, not estimator noise)
-    holdoff_ticks: int = 10  # updates skipped after a freeze (saturation, ground) ends
+    holdoff_ticks: int = 10  # updates skipped after a freeze (ground, low thrust) ends
 
 
 @dataclass(slots=True)
@@ -77,11 +77,10 @@ class WrenchEstimator:
         self._fa_prev: list[float] | None = None
 
     def update(self, v: tuple[float, float, float], q: tuple[float, float, float, float],
-               w: tuple[float, float, float], height: float, f_applied: list[float],
-               saturated: bool = False) -> WrenchEstimate:  # fmt: skip
+               w: tuple[float, float, float], height: float, f_applied: list[float]) -> WrenchEstimate:  # fmt: skip
         """One tick: this tick's state (world velocity, attitude, body rates, height) and the
         applied thrusts at the end of the interval that led to it (the FTC's f_applied
-        before its update this tick); `saturated`: the allocation clipped those commands."""
+        before its update this tick)."""
         G, P, al = self.G, self.P, self.alpha
         fp = self._fa_prev or f_applied
         self._fa_prev = f_applied[:]
@@ -106,9 +105,8 @@ class WrenchEstimator:
         ff[1] += al * (fm[1] - ff[1])
         ff[2] += al * (fm[2] - ff[2])
         ff[3] += al * (fm[3] - ff[3])
-        # frozen on the ground, at low thrust, and while the allocation clipped the commands
-        # (the applied-thrust model is least sure then), as the adaptive law is
-        G_ok = not saturated and height > G.min_height_m and min(ff) > G.min_thrust_frac * self.hover
+        # frozen on the ground and at low thrust (clipped commands are still known thrusts)
+        G_ok = height > G.min_height_m and min(ff) > G.min_thrust_frac * self.hover
         if not G_ok:
             self._holdoff = G.holdoff_ticks
             return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)

@@ -6,32 +6,44 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out
 
-.PHONY: demo test lint bench compare clean
+.PHONY: demo test lint bench compare clean build
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,fast]'
 	$(BIN)/python -m pip install --quiet --no-deps 'mavproxy>=1.8'
 	@touch $(STAMP)
 
-demo: $(STAMP)
+# The compiled fast path (companion/fastpath.py): the math modules compiled by mypyc from
+# their own source; rebuilt only when a source changed. Without a C compiler the
+# interpreted modules run (slower, same results).
+build: $(STAMP)
+	@$(BIN)/python -c 'import sys, companion.fastpath as f; sys.exit(f.main(sys.argv[1:]))' build --if-stale --quiet || echo "fast path not built: running interpreted"
+
+demo: $(STAMP) build
 	$(BIN)/companion mission run configs/missions/paper.toml --out $(OUT)/paper --plots $(OUT)/paper/plots
 
 compare: $(STAMP)
 	$(BIN)/companion mission compare configs/missions/paper.toml
 
-test: $(STAMP) lint
+test: $(STAMP) build lint
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check companion sim_bridge tests bench
 
-bench: $(STAMP)
+# the bench extra (rotorpy, the simulator compared against) on top of the test install
+BENCH_STAMP := $(VENV)/.bench-stamp
+$(BENCH_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
+	@touch $(BENCH_STAMP)
+
+# one table of every figure (bench/bench_all.py); the scripts it draws on also run alone
+bench: $(STAMP) build $(BENCH_STAMP)
 	@mkdir -p $(OUT)
-	$(BIN)/python bench/bench_core.py --json $(OUT)/bench.json
-	$(BIN)/python bench/bench_link.py --json $(OUT)/bench-link.json
-	$(BIN)/python bench/bench_replay.py --json $(OUT)/bench-replay.json
+	$(BIN)/python bench/bench_all.py --json $(OUT)/bench.json
 
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache
+	-$(BIN)/python -c 'import companion.fastpath as f; f.clean()'
+	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .mypy_cache build

@@ -1,3 +1,5 @@
 """sim-bridge: a MAVLink-speaking software-in-the-loop quadrotor simulator with motor faults."""
 
 __version__ = "0.1.0"
+
+import companion  # noqa: E402,F401  (decides compiled or interpreted math: companion/fastpath.py)

@@ -17,8 +17,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from companion.vehicle import VehicleParams, effectiveness_matrix
+
+if TYPE_CHECKING:  # typed for the compiled fast path; the import would be circular at run time
+    from sim_bridge.faults import DisturbanceSchedule, FaultSchedule
+    from sim_bridge.world import World
 
 # State layout (world ENU, body FLU): 0-2 p, 3-5 v, 6-9 q (w,x,y,z), 10-12 ω.
 NX = 13
@@ -55,50 +60,73 @@ class StepEvents:
     saturated: bool = False  # some command was clipped to [0, f_max]
 
 
-def make_deriv(params: VehicleParams):
-    """The truth model's [v̇, q̇, ω̇] for one RK4 stage (ṗ = v + [0, 0, D1] needs no call).
+# Stage inputs k, already scaled (QuadrotorPlant._stage_inputs): u/m, F_dist/m (3),
+# (τ + τ_dist)/J (3) and ½·W⁻¹[D2, D3, D4] (3). Typed so that the compiled fast path
+# (companion.fastpath) keeps every value an unboxed double.
+Stage = tuple[float, float, float, float, float, float, float, float, float, float]
+# The vehicle constants the derivative needs: gyroscopic (Jz−Jy)/Jx, (Jx−Jz)/Jy,
+# (Jy−Jx)/Jz, drag K/m (3) and g.
+DerivConsts = tuple[float, float, float, float, float, float, float]
+_ZERO_STAGE: Stage = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+ZERO_INPUTS: tuple[Stage, Stage, Stage, float] = (_ZERO_STAGE, _ZERO_STAGE, _ZERO_STAGE, 0.0)
 
-    Plain floats, with the vehicle constants bound in the closure; k holds the stage's
-    inputs already scaled (QuadrotorPlant._stage_inputs): u/m, F_dist/m,
-    (τ + τ_dist)/J and ½·W⁻¹[D2, D3, D4].
+
+def deriv_consts(P: VehicleParams) -> DerivConsts:
+    return ((P.Jz - P.Jy) / P.Jx, (P.Jx - P.Jz) / P.Jy, (P.Jy - P.Jx) / P.Jz, P.K[0] / P.m, P.K[1] / P.m,
+            P.K[2] / P.m, P.g)  # fmt: skip
+
+
+def deriv(C: DerivConsts, vx: float, vy: float, vz: float, qw: float, qx: float, qy: float, qz: float,
+          wx: float, wy: float, wz: float, k: Stage) -> Stage:  # fmt: skip
+    """The truth model's [v̇, q̇, ω̇] for one RK4 stage (ṗ = v + [0, 0, D1] needs no call)."""
+    cx, cy, cz, kx, ky, kz, g = C
+    um, fx, fy, fz, ax, ay, az, hp, hq, hr = k
+    ox, oy, oz = 0.5 * wx + hp, 0.5 * wy + hq, 0.5 * wz + hr  # ½(ω + ω_D)
+    return (
+        2.0 * (qx * qz + qw * qy) * um - kx * vx + fx,  # R(q) e3 · u/m − K v/m + F/m − g e3
+        2.0 * (qy * qz - qw * qx) * um - ky * vy + fy,
+        (1.0 - 2.0 * (qx * qx + qy * qy)) * um - kz * vz + fz - g,
+        -qx * ox - qy * oy - qz * oz,  # ½ q ⊗ (0, ω)
+        qw * ox + qy * oz - qz * oy,
+        qw * oy - qx * oz + qz * ox,
+        qw * oz + qx * oy - qy * ox,
+        ax - cx * wy * wz,  # J⁻¹(τ − ω × J ω)
+        ay - cy * wz * wx,
+        az - cz * wx * wy,
+    )
+
+
+def disturbance_body_rates(qw: float, qx: float, qy: float, qz: float, D2: float, D3: float,
+                           D4: float) -> tuple[float, float, float]:  # fmt: skip
+    """The Euler-rate disturbance [D2, D3, D4] as an equivalent body rate W(φ,θ)⁻¹ [D2, D3, D4].
+
+    W⁻¹ = [[1, 0, −sθ], [0, cφ, sφ cθ], [0, −sφ, cφ cθ]] straight from q: sφ cθ = A,
+    cφ cθ = B, sθ = S (no trigonometric calls). Zero D gives zero rates exactly.
     """
-    P = params
-    cx, cy, cz = (P.Jz - P.Jy) / P.Jx, (P.Jx - P.Jz) / P.Jy, (P.Jy - P.Jx) / P.Jz  # gyroscopic terms
-    kx, ky, kz = P.K[0] / P.m, P.K[1] / P.m, P.K[2] / P.m
-    g = P.g
-
-    def deriv(vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, k) -> tuple:
-        um, fx, fy, fz, ax, ay, az, hp, hq, hr = k
-        ox, oy, oz = 0.5 * wx + hp, 0.5 * wy + hq, 0.5 * wz + hr  # ½(ω + ω_D)
-        return (
-            2.0 * (qx * qz + qw * qy) * um - kx * vx + fx,  # R(q) e3 · u/m − K v/m + F/m − g e3
-            2.0 * (qy * qz - qw * qx) * um - ky * vy + fy,
-            (1.0 - 2.0 * (qx * qx + qy * qy)) * um - kz * vz + fz - g,
-            -qx * ox - qy * oy - qz * oz,  # ½ q ⊗ (0, ω)
-            qw * ox + qy * oz - qz * oy,
-            qw * oy - qx * oz + qz * ox,
-            qw * oz + qx * oy - qy * ox,
-            ax - cx * wy * wz,  # J⁻¹(τ − ω × J ω)
-            ay - cy * wz * wx,
-            az - cz * wx * wy,
-        )
-
-    return deriv
+    A = 2.0 * (qw * qx + qy * qz)
+    B = 1.0 - 2.0 * (qx * qx + qy * qy)
+    S = 2.0 * (qw * qy - qz * qx)
+    ic = 1.0 / max(math.sqrt(A * A + B * B), 1e-9)
+    return D2 - S * D4, B * ic * D3 + A * D4, -A * ic * D3 + B * D4
 
 
 @dataclass
 class QuadrotorPlant:
     params: VehicleParams
     _L: tuple = field(init=False, repr=False)
+    _C: DerivConsts = field(init=False, repr=False)
+    _im: float = field(init=False, repr=False)
+    _iJ: tuple[float, float, float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._L = effectiveness_matrix(self.params)
         P = self.params
         self._im = 1.0 / P.m
         self._iJ = (1.0 / P.Jx, 1.0 / P.Jy, 1.0 / P.Jz)
-        self._deriv = make_deriv(P)
+        self._C = deriv_consts(P)
 
-    def _stage_inputs(self, w4, hp, hq, hr, force, torque) -> tuple:
+    def _stage_inputs(self, w4: tuple[float, float, float, float], hp: float, hq: float, hr: float,
+                      force: tuple[float, float, float], torque: tuple[float, float, float]) -> Stage:  # fmt: skip
         im, (ix, iy, iz) = self._im, self._iJ
         return (
             w4[0] * im, force[0] * im, force[1] * im, force[2] * im,
@@ -106,7 +134,8 @@ class QuadrotorPlant:
             hp, hq, hr,
         )  # fmt: skip
 
-    def _wrench(self, c: list[float], f0: list[float], a: float, rho: tuple[float, float, float, float]):
+    def _wrench(self, c: list[float], f0: list[float], a: float,
+                rho: tuple[float, float, float, float]) -> tuple[float, float, float, float]:  # fmt: skip
         """[u, τx, τy, τz] from the motors: thrust c + (f0 − c)·a (lag), times ρ."""
         g1 = rho[0] * (c[0] + (f0[0] - c[0]) * a)
         g2 = rho[1] * (c[1] + (f0[1] - c[1]) * a)
@@ -152,15 +181,19 @@ class QuadrotorPlant:
             events.saturated = sat
         return PlantState(xn, fn, landed)
 
-    def advance(self, s: PlantState, f_cmd, dt: float, n: int, k0: int, faults, dists, world=None):
+    def advance(
+        self, s: PlantState, f_cmd: list[float], dt: float, n: int, k0: int, faults: FaultSchedule,
+        dists: DisturbanceSchedule, world: World | None = None,
+    ) -> tuple[PlantState, list[tuple[float, float]], bool]:  # fmt: skip
         """n steps with the commands held (one control interval); ρ and the disturbances are
         evaluated at each step's time t = (k0 + j)·dt. Returns (state, ground impacts [(t, speed)], clipped)."""
         c, sat = self.clip(f_cmd)
         x, f, landed = s.x, s.f, s.landed
-        impacts = []
-        rho_at, dist_at = faults.rho, dists.at
+        impacts: list[tuple[float, float]] = []
         lagless = self.params.motor_tau <= 0.0
-        key = ks = None
+        cached = False  # the stage inputs of the last step still hold (same ρ, no lag, no disturbance)
+        key = (1.0, 1.0, 1.0, 1.0)
+        ks: tuple[Stage, Stage, Stage, float] = ZERO_INPUTS
         if world is not None:
             # skip the per-step collision test when no cylinder is within reach this interval
             reach = 2.0 * math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5]) * n * dt + 0.1
@@ -168,23 +201,27 @@ class QuadrotorPlant:
                 world = None
         for j in range(n):
             t = (k0 + j) * dt
-            rho, dist = rho_at(t), dist_at(t)
+            rho, dist = faults.rho(t), dists.at(t)
             # without motor lag or disturbance the stage inputs stay put over the interval
-            if not (lagless and dist is NO_DISTURBANCE and key is rho):
+            if not (cached and dist is NO_DISTURBANCE and key == rho):
                 ks = self._inputs(x, f, c, dt, rho, dist)
-                key = rho if lagless and dist is NO_DISTURBANCE else None
-            x, f, landed, impact = self._rk4(x, f, landed, c, dt, *ks)
+                cached, key = lagless and dist is NO_DISTURBANCE, rho
+            x, f, landed, impact = self._rk4(x, f, landed, c, dt, ks[0], ks[1], ks[2], ks[3])
             if impact > 0.0:
                 impacts.append((t + dt, impact))
             if world is not None:
                 world.check(t + dt, x)
         return PlantState(x, f, landed), impacts, sat
 
-    def _integrate(self, x, f0, was_landed, c, dt, rho, dist):
+    def _integrate(self, x: list[float], f0: list[float], was_landed: bool, c: list[float], dt: float,
+                   rho: tuple[float, float, float, float],
+                   dist: Disturbance) -> tuple[list[float], list[float], bool, float]:  # fmt: skip
         """One RK4 step of the truth model from (x, f0) with clipped commands c."""
-        return self._rk4(x, f0, was_landed, c, dt, *self._inputs(x, f0, c, dt, rho, dist))
+        k0, km, k1, D1 = self._inputs(x, f0, c, dt, rho, dist)
+        return self._rk4(x, f0, was_landed, c, dt, k0, km, k1, D1)
 
-    def _inputs(self, x, f0, c, dt, rho, dist):
+    def _inputs(self, x: list[float], f0: list[float], c: list[float], dt: float,
+                rho: tuple[float, float, float, float], dist: Disturbance) -> tuple[Stage, Stage, Stage, float]:
         """The RK4 stages' scaled inputs (start, middle, end of the step)."""
         tau = self.params.motor_tau
         if tau > 0.0:
@@ -196,20 +233,7 @@ class QuadrotorPlant:
         else:
             w0 = wm = w1 = self._wrench(c, c, 0.0, rho)
         D1, D2, D3, D4 = dist.D
-        # Euler-rate disturbance as an equivalent body rate: W(φ,θ)⁻¹ [D2, D3, D4]
-        if D2 != 0.0 or D3 != 0.0 or D4 != 0.0:
-            # W⁻¹ = [[1, 0, −sθ], [0, cφ, sφ cθ], [0, −sφ, cφ cθ]] straight from q:
-            # sφ cθ = A, cφ cθ = B, sθ = S (no trigonometric calls)
-            qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-            A = 2.0 * (qw * qx + qy * qz)
-            B = 1.0 - 2.0 * (qx * qx + qy * qy)
-            S = 2.0 * (qw * qy - qz * qx)
-            ic = 1.0 / max(math.sqrt(A * A + B * B), 1e-9)
-            dp = D2 - S * D4
-            dq = B * ic * D3 + A * D4
-            dr = -A * ic * D3 + B * D4
-        else:
-            dp = dq = dr = 0.0
+        dp, dq, dr = disturbance_body_rates(x[6], x[7], x[8], x[9], D2, D3, D4)
         F, T = dist.force, dist.torque
         hp, hq, hr = 0.5 * dp, 0.5 * dq, 0.5 * dr
         k0 = self._stage_inputs(w0, hp, hq, hr, F, T)
@@ -219,26 +243,36 @@ class QuadrotorPlant:
             k1 = self._stage_inputs(w1, hp, hq, hr, F, T)
         return k0, km, k1, D1
 
-    def _rk4(self, x, f0, was_landed, c, dt, k0, km, k1, D1):
+    def _rk4(self, x: list[float], f0: list[float], was_landed: bool, c: list[float], dt: float, k0: Stage,
+             km: Stage, k1: Stage, D1: float) -> tuple[list[float], list[float], bool, float]:  # fmt: skip
+        xn, fn = self.rk4_free(x, f0, c, dt, k0, km, k1, D1)
+        if xn[2] <= 0.0:
+            return self.ground(xn, fn, x, was_landed)
+        return xn, fn, False, 0.0
+
+    def rk4_free(self, x: list[float], f0: list[float], c: list[float], dt: float, k0: Stage, km: Stage,
+                 k1: Stage, D1: float) -> tuple[list[float], list[float]]:  # fmt: skip
+        """One RK4 step in free flight, the quaternion renormalized. Only arithmetic and
+        `math`: the batch simulator runs this same source over arrays of scenarios."""
         tau = self.params.motor_tau
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = x
         h2 = 0.5 * dt
-        _deriv = self._deriv
+        C = self._C
         # RK4 unrolled on local scalars: tuple indexing and lists cost more than the arithmetic
-        ax1, ay1, az1, dw1, dx1, dy1, dz1, bx1, by1, bz1 = _deriv(vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, k0)
+        ax1, ay1, az1, dw1, dx1, dy1, dz1, bx1, by1, bz1 = deriv(C, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, k0)
         vx2, vy2, vz2 = vx + h2 * ax1, vy + h2 * ay1, vz + h2 * az1
-        ax2, ay2, az2, dw2, dx2, dy2, dz2, bx2, by2, bz2 = _deriv(
-            vx2, vy2, vz2, qw + h2 * dw1, qx + h2 * dx1, qy + h2 * dy1, qz + h2 * dz1,
+        ax2, ay2, az2, dw2, dx2, dy2, dz2, bx2, by2, bz2 = deriv(
+            C, vx2, vy2, vz2, qw + h2 * dw1, qx + h2 * dx1, qy + h2 * dy1, qz + h2 * dz1,
             wx + h2 * bx1, wy + h2 * by1, wz + h2 * bz1, km,
         )  # fmt: skip
         vx3, vy3, vz3 = vx + h2 * ax2, vy + h2 * ay2, vz + h2 * az2
-        ax3, ay3, az3, dw3, dx3, dy3, dz3, bx3, by3, bz3 = _deriv(
-            vx3, vy3, vz3, qw + h2 * dw2, qx + h2 * dx2, qy + h2 * dy2, qz + h2 * dz2,
+        ax3, ay3, az3, dw3, dx3, dy3, dz3, bx3, by3, bz3 = deriv(
+            C, vx3, vy3, vz3, qw + h2 * dw2, qx + h2 * dx2, qy + h2 * dy2, qz + h2 * dz2,
             wx + h2 * bx2, wy + h2 * by2, wz + h2 * bz2, km,
         )  # fmt: skip
         vx4, vy4, vz4 = vx + dt * ax3, vy + dt * ay3, vz + dt * az3
-        ax4, ay4, az4, dw4, dx4, dy4, dz4, bx4, by4, bz4 = _deriv(
-            vx4, vy4, vz4, qw + dt * dw3, qx + dt * dx3, qy + dt * dy3, qz + dt * dz3,
+        ax4, ay4, az4, dw4, dx4, dy4, dz4, bx4, by4, bz4 = deriv(
+            C, vx4, vy4, vz4, qw + dt * dw3, qx + dt * dx3, qy + dt * dy3, qz + dt * dz3,
             wx + dt * bx3, wy + dt * by3, wz + dt * bz3, k1,
         )  # fmt: skip
         h6 = dt / 6.0
@@ -258,10 +292,10 @@ class QuadrotorPlant:
             wz + h6 * (bz1 + 2.0 * (bz2 + bz3) + bz4),
         ]
         n = 1.0 / math.sqrt(xn[6] * xn[6] + xn[7] * xn[7] + xn[8] * xn[8] + xn[9] * xn[9])
-        xn[6] *= n
-        xn[7] *= n
-        xn[8] *= n
-        xn[9] *= n
+        xn[6] = xn[6] * n
+        xn[7] = xn[7] * n
+        xn[8] = xn[8] * n
+        xn[9] = xn[9] * n
         if tau > 0.0:
             a = math.exp(-dt / tau)
             fn = [
@@ -272,17 +306,21 @@ class QuadrotorPlant:
             ]
         else:
             fn = c
+        return xn, fn
 
-        # Ground plane: no falling through z = 0; resting when thrust cannot lift.
+    @staticmethod
+    def ground(xn: list[float], fn: list[float], x: list[float],
+               was_landed: bool) -> tuple[list[float], list[float], bool, float]:  # fmt: skip
+        """The ground plane, for a step that ended at z ≤ 0: no falling through z = 0;
+        resting when thrust cannot lift. Returns (state, thrusts, landed, impact speed)."""
         landed = False
         impact = 0.0
-        if xn[2] <= 0.0:
-            if xn[5] < 0.0 and not was_landed:
-                impact = -xn[5]
-            xn[2] = 0.0
-            if xn[5] <= 0.0:
-                xn[3] = xn[4] = xn[5] = 0.0
-                xn[10] = xn[11] = xn[12] = 0.0
-                xn[6:10] = x[6:10]  # ground contact holds the attitude
-                landed = True
+        if xn[5] < 0.0 and not was_landed:
+            impact = -xn[5]
+        xn[2] = 0.0
+        if xn[5] <= 0.0:
+            xn[3] = xn[4] = xn[5] = 0.0
+            xn[10] = xn[11] = xn[12] = 0.0
+            xn[6:10] = x[6:10]  # ground contact holds the attitude
+            landed = True
         return xn, fn, landed, impact

@@ -61,13 +61,13 @@ class DisturbanceSchedule:
             return NO_DISTURBANCE
         if len(hits) == 1 and hits[0].kind == "paper" and not hits[0].bias:  # the paper's case, kept cheap
             w = hits[0]
-            s = math.sin(w.omega_rad_s * t + w.phase_rad)
+            sn = math.sin(w.omega_rad_s * t + w.phase_rad)
             a = w.amplitude
-            return Disturbance((a[0] * s, a[1] * s, a[2] * s, a[3] * s))
+            return Disturbance((a[0] * sn, a[1] * sn, a[2] * sn, a[3] * sn))
         acc = {"paper": [0.0] * 4, "force": [0.0] * 3, "torque": [0.0] * 3}
-        for w in hits:
-            s = math.sin(w.omega_rad_s * t + w.phase_rad)
-            tgt = acc[w.kind]
-            for i, a in enumerate(w.amplitude):
-                tgt[i] += a * s + (w.bias[i] if w.bias else 0.0)
+        for wi in hits:
+            s = math.sin(wi.omega_rad_s * t + wi.phase_rad)
+            tgt = acc[wi.kind]
+            for i, ai in enumerate(wi.amplitude):
+                tgt[i] += ai * s + (wi.bias[i] if wi.bias else 0.0)
         return Disturbance(tuple(acc["paper"]), tuple(acc["force"]), tuple(acc["torque"]))  # type: ignore[arg-type]

@@ -71,10 +71,11 @@ class WrenchEstimator:
         self._holdoff = 0
         self._idt = 1.0 / dt
         self.hover = params.m * params.g / 4.0
-        self._vf: list[float] | None = None  # filtered velocity (world), rates (body), thrusts
-        self._wf: list[float] | None = None
-        self._ff: list[float] | None = None
-        self._fa_prev: list[float] | None = None
+        self._started = False
+        self._vf: list[float] = []  # filtered velocity (world), rates (body), thrusts
+        self._wf: list[float] = []
+        self._ff: list[float] = []
+        self._fa_prev: list[float] = []
 
     def update(self, v: tuple[float, float, float], q: tuple[float, float, float, float],
                w: tuple[float, float, float], height: float, f_applied: list[float]) -> WrenchEstimate:  # fmt: skip
@@ -86,7 +87,8 @@ class WrenchEstimator:
         self._fa_prev = f_applied[:]
         fm = [0.5 * (fp[0] + f_applied[0]), 0.5 * (fp[1] + f_applied[1]), 0.5 * (fp[2] + f_applied[2]),
               0.5 * (fp[3] + f_applied[3])]  # fmt: skip
-        if self._vf is None:
+        if not self._started:
+            self._started = True
             self._vf, self._wf, self._ff = list(v), list(w), fm
             return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
         vf, wf, ff = self._vf, self._wf, self._ff

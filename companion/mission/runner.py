@@ -79,6 +79,53 @@ class RunResult:
     interrupted: bool = False  # stopped by SIGINT/SIGTERM before the end
 
 
+class Flight:
+    """One scenario's companion side and bookkeeping around a SimEngine: the single-run
+    loop below and the batch runner (companion/mission/batch_runner.py) share it, so the
+    two fly the same ticks."""
+
+    def __init__(self, ms: Mission, sim: SimEngine) -> None:
+        self.ms = ms
+        self.sim = sim
+        self.ctrl = Controller(ms.vehicle, ms.controller, ms.obstacles)
+        self.n_ticks = int(round(ms.duration_s * 1e6 / sim.interval_us)) + 1
+        self.rows: list[tuple] = []
+        self.events: list[tuple[float, str]] = []
+        self.trapped_prev = False
+        self.monitor = FaultMonitor()
+        self._tick: tuple = ()
+
+    def control(self) -> list[float]:
+        """The companion's tick on the simulator's state now: the motor commands (N) as
+        they come off the wire."""
+        ms, sim, ctrl = self.ms, self.sim, self.ctrl
+        truth = sim.truth()
+        st = decode_state(encode_state(sim.measured(truth), sim.time_usec))
+        t = st.t
+        target = ms.target.at(t)
+        t0 = time.perf_counter()
+        step = ctrl.update(st, target)
+        tick_s = time.perf_counter() - t0
+        f_cmd = decode_commands(encode_commands(step.f, ms.vehicle), ms.vehicle)
+        if step.ref.trapped != self.trapped_prev:
+            self.events.append((t, "trap detected" if step.ref.trapped else "trap left"))
+            self.trapped_prev = step.ref.trapped
+        for _, _, text in self.monitor.update(t, step.wrench.rho, step.wrench.sd):
+            self.events.append((t, text))
+        self._tick = (t, truth, step, target, ms.faults.rho(t), f_cmd, tick_s)
+        return f_cmd
+
+    def record(self, plant_sat: bool) -> float:
+        """Log the tick after the plant moved (or did not, on the last tick). Returns its time."""
+        t, truth, step, target, rho, f_cmd, tick_s = self._tick
+        self.rows.append(log_row(t, truth, step, target, rho, f_cmd, self.sim.state.f,
+                                 plant_sat, tick_s))  # fmt: skip
+        return t
+
+    def result(self, variant: str, wall: float) -> RunResult:
+        return finish(self.ms, variant, self.rows, self.sim, self.events, wall, self.ctrl.ref.reanchor_count)
+
+
 def run_mission(
     mission: Mission,
     variant: str = "improved",
@@ -88,44 +135,23 @@ def run_mission(
     about once a simulated second. State and commands cross the same wire encoding as over
     MAVLink."""
     ms = mission.variant(variant)
-    P = ms.vehicle
-    C = ms.controller
-    ctrl = Controller(P, C, ms.obstacles)
-    sim = SimEngine.for_rate(ms, C.ftc_rate_hz)
-    n_ticks = int(round(ms.duration_s * 1e6 / sim.interval_us)) + 1
-    rows: list[tuple] = []
-    events: list[tuple[float, str]] = []
-    trapped_prev = False
-    monitor = FaultMonitor()
+    sim = SimEngine.for_rate(ms, ms.controller.ftc_rate_hz)
+    fl = Flight(ms, sim)
+    n_ticks = fl.n_ticks
     next_progress = 1.0
     shown = 0
-    perf = time.perf_counter
-    t_wall0 = perf()
+    t_wall0 = time.perf_counter()
     for k in range(n_ticks):
-        truth = sim.truth()
-        st = decode_state(encode_state(sim.measured(truth), sim.time_usec))
-        t = st.t
-        target = ms.target.at(t)
-        t0 = perf()
-        step = ctrl.update(st, target)
-        tick_s = perf() - t0
-        f_cmd = decode_commands(encode_commands(step.f, P), P)
-        if step.ref.trapped != trapped_prev:
-            events.append((t, "trap detected" if step.ref.trapped else "trap left"))
-            trapped_prev = step.ref.trapped
-        for _, _, text in monitor.update(t, step.wrench.rho, step.wrench.sd):
-            events.append((t, text))
-        rho = ms.faults.rho(t)
+        f_cmd = fl.control()
         plant_sat = False
         if k < n_ticks - 1:
             plant_sat = sim.step(f_cmd).plant_saturated
-        rows.append(log_row(t, truth, step, target, rho, f_cmd, sim.state.f, plant_sat, tick_s))
+        t = fl.record(plant_sat)
         if progress is not None and t >= next_progress:
-            progress(t, ms.duration_s, events[shown:])
-            shown = len(events)
+            progress(t, ms.duration_s, fl.events[shown:])
+            shown = len(fl.events)
             next_progress += 1.0
-    wall = perf() - t_wall0
-    return finish(ms, variant, rows, sim, events, wall, ctrl.ref.reanchor_count)
+    return fl.result(variant, time.perf_counter() - t_wall0)
 
 
 def log_row(t, truth: VehicleState | None, step, target, rho, f_cmd, f_act, plant_sat: bool, tick_s: float) -> tuple:

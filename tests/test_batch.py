@@ -1,0 +1,60 @@
+"""The batch simulator (sim_bridge/batch.py, companion/mission/batch_runner.py): N missions
+stepped together give the trajectories of N single runs."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.mission.batch_runner import run_batch
+from companion.mission.runner import run_mission
+from companion.mission.schema import load_mission
+from sim_bridge.faults import FaultSchedule, FaultWindow
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSIONS = ROOT / "configs" / "missions"
+COLUMNS = ("p", "v", "euler", "rho_hat", "rho_w", "rho_sd", "dbar_hat", "f_cmd", "f_act", "plant_saturated", "trapped")
+
+
+def _assert_same(single, batched):
+    for col in COLUMNS:
+        a, b = single.log[col], batched.log[col]
+        assert a.shape == b.shape, col
+        assert np.abs(a - b).max() <= 1e-9, f"{col}: max |Δ| {np.abs(a - b).max():.3g}"
+    assert single.ground_impacts == batched.ground_impacts
+    assert [(c.t, c.obstacle) for c in single.collisions] == [(c.t, c.obstacle) for c in batched.collisions]
+    assert single.events == batched.events
+
+
+def test_a_batch_of_paper_scenarios_flies_like_single_runs():
+    """Four variations of the paper mission (ideal plant, its disturbance): other starts,
+    other fault onsets (one between physics steps), other durations."""
+    ms = load_mission(MISSIONS / "paper.toml")
+    mss = [
+        replace(ms, duration_s=7.0),
+        replace(ms, duration_s=7.0, start=(0.5, -0.3, 0.0)),
+        replace(ms, duration_s=6.0, faults=FaultSchedule((FaultWindow(2.0005, 5.0, (1.0, 0.55, 1.0, 0.9)),))),
+        replace(ms, duration_s=7.0, seed=9, faults=FaultSchedule()),
+    ]
+    batch = run_batch(mss)
+    assert len(batch) == 4
+    for m, b in zip(mss, batch):
+        _assert_same(run_mission(m), b)
+    assert batch[2].log["t"][-1] == pytest.approx(6.0)  # the shorter one stopped on time
+
+
+def test_a_batch_with_motor_lag_and_sensor_noise_flies_like_single_runs():
+    ms = load_mission(MISSIONS / "paper-realistic.toml")
+    mss = [replace(ms, duration_s=5.0, seed=s) for s in (1, 2, 3)]
+    for m, b in zip(mss, run_batch(mss, "no-ftc")):
+        _assert_same(run_mission(m, "no-ftc"), b)
+
+
+def test_a_batch_refuses_missions_it_cannot_step_together():
+    a = load_mission(MISSIONS / "paper.toml")
+    b = load_mission(MISSIONS / "paper-realistic.toml")
+    with pytest.raises(ValueError, match="batch_key"):
+        run_batch([a, b])

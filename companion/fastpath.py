@@ -124,12 +124,38 @@ def activate() -> str:
                 "Rebuild with `make build`.",
                 file=sys.stderr,
             )
+    if not pure and not _load_group_lib():
+        pure = True
+        _active = "interpreted (stale)"
+        print("companion: the compiled fast path's shared library is missing; running the interpreted "
+              "modules. Rebuild with `make build`.", file=sys.stderr)  # fmt: skip
     if pure:
         sys.meta_path.insert(0, _SourceFirst(names))
         _active = _active or "interpreted"
     else:
         _active = "compiled"
     return _active
+
+
+def _load_group_lib() -> bool:
+    """mypyc puts the compiled code in one top-level shared library beside the sources'
+    root, which is not on sys.path when the console scripts run elsewhere: load it by path."""
+    try:
+        lib = json.loads(STAMP.read_text()).get("group_lib")
+    except (OSError, ValueError):
+        return False
+    if not lib or not (ROOT / lib).is_file():
+        return False
+    name = lib.split(".", 1)[0]
+    if name in sys.modules:
+        return True
+    spec = importlib.util.spec_from_file_location(name, ROOT / lib)
+    if spec is None or spec.loader is None:
+        return False
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return True
 
 
 def source_module(name: str):
@@ -177,7 +203,9 @@ def build(quiet: bool = False, if_stale: bool = False) -> int:
         clean()
         print("fastpath: mypyc failed; the interpreted modules will be used", file=sys.stderr)
         return rc
-    STAMP.write_text(json.dumps({"sources": {rel: _digest(rel) for rel in FAST_MODULES}}, indent=1) + "\n")
+    libs = sorted(p.name for p in ROOT.glob("*__mypyc*") if p.suffix == ".so" or ".so" in p.name)
+    STAMP.write_text(json.dumps({"sources": {rel: _digest(rel) for rel in FAST_MODULES},
+                                 "group_lib": libs[0] if libs else None}, indent=1) + "\n")  # fmt: skip
     return 0
 
 

@@ -101,3 +101,12 @@ def test_a_process_with_a_stale_build_runs_the_sources_and_says_so(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, env=env)
     assert out.stdout.split() == ["interpreted", "(stale)", "True"]
     assert "out of date" in out.stderr and "companion/ftc.py" in out.stderr
+
+
+def test_the_compiled_modules_load_from_any_working_directory(tmp_path):
+    """The console scripts run from wherever the user is, where the repository root is not
+    on sys.path: mypyc's shared library must still be found."""
+    code = "import companion.fastpath as f, sim_bridge.dynamics as m; print(f.activate(), m.__file__.endswith('.py'))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60,
+                         check=True)  # fmt: skip
+    assert out.stdout.split() == ["compiled", "False"], out.stderr

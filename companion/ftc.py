@@ -142,6 +142,7 @@ class AdaptiveFTC:
     def __init__(self, params: VehicleParams, L, gains: FTCGains, dt: float, adapt_rho: bool = True) -> None:
         self.P = params
         self.L = L
+        self._Lf: tuple[Vec4, Vec4, Vec4, Vec4] = tuple((r[0], r[1], r[2], r[3]) for r in L)  # type: ignore[assignment]
         self.G = gains
         self.dt = dt
         self.adapt_rho = adapt_rho
@@ -251,7 +252,7 @@ class AdaptiveFTC:
         if airborne and not al.saturated:
             zM0, zM1, zM2, zM3 = s0 * m0, s1 / Jx, s2 / Jy, s3 / Jz  # z5ᵀ M
             if self.adapt_rho:
-                L0, L1, L2, L3 = self.L
+                L0, L1, L2, L3 = self._Lf
                 pull, tgt = self.pull, self.rho_target
                 for i in range(4):
                     zb = zM0 * L0[i] + zM1 * L1[i] + zM2 * L2[i] + zM3 * L3[i]  # z5ᵀ B_i

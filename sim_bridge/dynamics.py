@@ -25,6 +25,8 @@ if TYPE_CHECKING:  # typed for the compiled fast path; the import would be circu
     from sim_bridge.faults import DisturbanceSchedule, FaultSchedule
     from sim_bridge.world import World
 
+Vec4 = tuple[float, float, float, float]
+
 # State layout (world ENU, body FLU): 0-2 p, 3-5 v, 6-9 q (w,x,y,z), 10-12 ω.
 NX = 13
 
@@ -114,12 +116,14 @@ def disturbance_body_rates(qw: float, qx: float, qy: float, qz: float, D2: float
 class QuadrotorPlant:
     params: VehicleParams
     _L: tuple = field(init=False, repr=False)
+    _Lt: tuple[Vec4, Vec4, Vec4] = field(init=False, repr=False)  # L's torque rows, fixed size for the fast path
     _C: DerivConsts = field(init=False, repr=False)
     _im: float = field(init=False, repr=False)
     _iJ: tuple[float, float, float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._L = effectiveness_matrix(self.params)
+        self._L = L = effectiveness_matrix(self.params)
+        self._Lt = tuple((r[0], r[1], r[2], r[3]) for r in L[1:4])  # type: ignore[assignment]
         P = self.params
         self._im = 1.0 / P.m
         self._iJ = (1.0 / P.Jx, 1.0 / P.Jy, 1.0 / P.Jz)
@@ -141,7 +145,7 @@ class QuadrotorPlant:
         g2 = rho[1] * (c[1] + (f0[1] - c[1]) * a)
         g3 = rho[2] * (c[2] + (f0[2] - c[2]) * a)
         g4 = rho[3] * (c[3] + (f0[3] - c[3]) * a)
-        _, L1, L2, L3 = self._L
+        L1, L2, L3 = self._Lt
         return (
             g1 + g2 + g3 + g4,
             L1[0] * g1 + L1[1] * g2 + L1[2] * g3 + L1[3] * g4,

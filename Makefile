@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 # their own source; rebuilt only when a source changed. Without a C compiler the
 # interpreted modules run (slower, same results).
 build: $(STAMP)
-	@$(BIN)/python -c 'import sys, companion.fastpath as f; sys.exit(f.main(sys.argv[1:]))' build --if-stale --quiet || echo "fast path not built: running interpreted"
+	@APF_PURE=1 $(BIN)/python -c 'import sys, companion.fastpath as f; sys.exit(f.main(sys.argv[1:]))' build --if-stale --quiet || echo "fast path not built: running interpreted"
 
 demo: $(STAMP) build
 	$(BIN)/companion mission run configs/missions/paper.toml --out $(OUT)/paper --plots $(OUT)/paper/plots

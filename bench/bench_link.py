@@ -22,12 +22,8 @@ from companion.mission.udp_runner import run_mission_udp
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "missions" / "paper.toml"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--json", metavar="PATH")
-    a = ap.parse_args()
-    ms = load_mission(PAPER)
+def measure(ms, repeats: int = 3, progress=None) -> tuple[list[float], list[float], list[dict[str, float]]]:
+    """Fly ms over UDP lockstep `repeats` times: (flight RTFs, end-to-end RTFs, per-interval splits in µs)."""
     # time the companion's blocking waits and its decoding without changing what it does
     acc = {"wait": 0.0, "decode": 0.0}
     orig_recv, orig_ingest = link.UdpEndpoint.recv, link.UdpEndpoint._ingest
@@ -46,21 +42,36 @@ def main() -> None:
 
     link.UdpEndpoint.recv, link.UdpEndpoint._ingest = recv, ingest
     rtfs, e2e, splits = [], [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(a.repeats):
-            acc.update(wait=0.0, decode=0.0)
-            r = run_mission_udp(ms, tlog_path=str(Path(tmp) / f"{i}.tlog"))
-            ticks = len(r.log.data)
-            flight = r.link["simulator"]["wall_time_s"]
-            rtfs.append(ms.duration_s / flight)
-            e2e.append(ms.duration_s / r.wall_time_s)
-            tick = r.log["tick_s"].sum()
-            splits.append({
-                "interval_us": flight / ticks * 1e6,
-                "companion_control_us": tick / ticks * 1e6,
-                "companion_decode_us": acc["decode"] / ticks * 1e6,
-                "waiting_for_sim_us": (acc["wait"] - acc["decode"]) / ticks * 1e6,
-            })  # fmt: skip
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for i in range(repeats):
+                if progress:
+                    progress(f"UDP lockstep run {i + 1}/{repeats}")
+                acc.update(wait=0.0, decode=0.0)
+                r = run_mission_udp(ms, tlog_path=str(Path(tmp) / f"{i}.tlog"))
+                ticks = len(r.log.data)
+                flight = r.link["simulator"]["wall_time_s"]
+                rtfs.append(ms.duration_s / flight)
+                e2e.append(ms.duration_s / r.wall_time_s)
+                tick = r.log["tick_s"].sum()
+                splits.append({
+                    "interval_us": flight / ticks * 1e6,
+                    "companion_control_us": tick / ticks * 1e6,
+                    "companion_decode_us": acc["decode"] / ticks * 1e6,
+                    "waiting_for_sim_us": (acc["wait"] - acc["decode"]) / ticks * 1e6,
+                })  # fmt: skip
+    finally:
+        link.UdpEndpoint.recv, link.UdpEndpoint._ingest = orig_recv, orig_ingest
+    return rtfs, e2e, splits
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", metavar="PATH")
+    a = ap.parse_args()
+    ms = load_mission(PAPER)
+    rtfs, e2e, splits = measure(ms, a.repeats)
     rtf = statistics.median(rtfs)
     med = {k: statistics.median(s[k] for s in splits) for k in splits[0]}
     print(f"UDP lockstep paper mission: {rtf:.1f}× real time in flight (median of {a.repeats}; "

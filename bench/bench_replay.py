@@ -32,21 +32,27 @@ def raw_read(path: Path) -> int:
     return n
 
 
+def measure(log: Path = LOG, repeats: int = 5) -> tuple[list[float], list[float], int, int]:
+    """(pymavlink raw msg/s, replay msg/s) per repeat, and the valid messages each counted."""
+    raw, rep = [], []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        n_raw = raw_read(log)
+        raw.append(n_raw / (time.perf_counter() - t))
+        t = time.perf_counter()
+        r = replay(log)
+        n = r.log.valid_messages
+        rep.append(n / (time.perf_counter() - t))
+    return raw, rep, n_raw, n
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--log", type=Path, default=LOG)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", metavar="PATH")
     a = ap.parse_args()
-    raw, rep = [], []
-    for _ in range(a.repeats):
-        t = time.perf_counter()
-        n_raw = raw_read(a.log)
-        raw.append(n_raw / (time.perf_counter() - t))
-        t = time.perf_counter()
-        r = replay(a.log)
-        n = r.log.valid_messages
-        rep.append(n / (time.perf_counter() - t))
+    raw, rep, n_raw, n = measure(a.log, a.repeats)
     mr, mp = statistics.median(raw), statistics.median(rep)
     print(f"{a.log.name}: {n_raw} valid messages (pymavlink), {n} (replay)")
     print(f"  pymavlink raw read   {mr:10.0f} msg/s (median of {a.repeats})")

@@ -1,0 +1,354 @@
+"""Every benchmark in one table (`make bench`): each figure a median over repeats, each
+comparison a ratio measured in the same run, written as JSON too (default out/bench.json)
+with the machine it ran on, so changes can be compared over time.
+
+Row groups, in order (`--only NAME...` picks some):
+  tick       controller tick, µs median and p99 (target ≤ 25 µs)          bench_core
+  step       physics step (RK4), µs (target ≤ 20 µs, issue 2)              bench_core
+  estimator  wrench estimator update, µs (target ≤ 20 µs, issue 7)        bench_core
+  mission    in-process paper mission, real-time factor (target ≥ 100×)  bench_core
+  udp        UDP lockstep paper mission, real-time factor (target ≥ 30×) bench_link
+  replay     replay msg/s against pymavlink's raw read (target ≥ 0.80)    bench_replay
+  rotorpy    hover-and-circle at 100 Hz and 1 kHz, ours and rotorpy's RTF bench_rotorpy
+  rss        peak RSS of `companion run` (direct) and `sim-bridge`, MB    bench_rss
+             (target ≤ 120 MB each), paper mission and (not --quick) 10 minutes
+
+A later row is one function registered with @group("name"): it takes the Context and
+returns Rows. Ratio ≥ 1 meets the target (for a comparison it is ours / theirs). Exit
+code 0 when every group ran (whether or not it met its target), 1 when one failed to run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from functools import cached_property
+from pathlib import Path
+
+# the sibling bench modules, and the checkout itself (the tree being measured, with whatever it has built)
+sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
+
+import bench_core  # noqa: E402
+import bench_link  # noqa: E402
+import bench_replay  # noqa: E402
+import bench_rotorpy  # noqa: E402  (rotorpy itself is imported only by its row)
+import bench_rss  # noqa: E402
+
+from companion.mission.schema import load_mission  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class Row:
+    """One line of the table."""
+
+    key: str  # stable JSON name, e.g. "controller_tick_us"
+    figure: str  # what a reader sees
+    unit: str  # "µs", "×", "msg/s", "MB"
+    median: float | None  # None: not measured (see note)
+    p99: float | None = None
+    target: str = ""  # e.g. "≤ 25"
+    ratio: float | None = None  # ≥ 1 meets the target; for comparisons ours / theirs
+    passed: bool | None = None  # None: no target
+    runs: list[float] = field(default_factory=list)  # the value of each repeat
+    note: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def at_most(key: str, figure: str, unit: str, runs: list[float], limit: float | None, **kw) -> Row:
+    med = statistics.median(runs)
+    ratio = None if limit is None else limit / med
+    return Row(key, figure, unit, med, target="" if limit is None else f"≤ {limit:g}", ratio=ratio,
+               passed=None if ratio is None else ratio >= 1.0, runs=runs, **kw)  # fmt: skip
+
+
+def at_least(key: str, figure: str, unit: str, runs: list[float], limit: float, **kw) -> Row:
+    med = statistics.median(runs)
+    return Row(key, figure, unit, med, target=f"≥ {limit:g}", ratio=med / limit, passed=med >= limit, runs=runs,
+               **kw)  # fmt: skip
+
+
+@dataclass
+class Context:
+    quick: bool
+    progress: Callable[[str], None]
+
+    def reps(self, full: int, quick: int = 1) -> int:
+        return quick if self.quick else full
+
+    @cached_property
+    def paper(self):
+        return load_mission(bench_core.PAPER)
+
+
+GROUPS: list[tuple[str, Callable[[Context], list[Row]]]] = []
+
+
+def group(name: str):
+    """Register a row-producing function under NAME (table order = registration order)."""
+
+    def deco(fn: Callable[[Context], list[Row]]):
+        GROUPS.append((name, fn))
+        return fn
+
+    return deco
+
+
+@group("tick")
+def _tick(ctx: Context) -> list[Row]:
+    ctx.progress("controller tick")
+    meds, p99s = bench_core.bench_tick(ctx.paper, n=1000 if ctx.quick else 5000, repeats=ctx.reps(7))
+    r = at_most("controller_tick_us", "controller tick", "µs", meds, 25.0, note="paper gains, APF every tick")
+    r.p99 = statistics.median(p99s)
+    r.extra["p99_runs"] = p99s
+    return [r]
+
+
+@group("step")
+def _step(ctx: Context) -> list[Row]:
+    ctx.progress("physics step")
+    runs = bench_core.bench_step(ctx.paper, n=2000 if ctx.quick else 20000, repeats=ctx.reps(7))
+    return [at_most("physics_step_us", "physics step (RK4, 1 kHz)", "µs", runs, 20.0)]
+
+
+@group("estimator")
+def _estimator(ctx: Context) -> list[Row]:
+    ctx.progress("wrench estimator (flies the paper mission once for its states)")
+    runs = bench_core.bench_estimator(ctx.paper, n=2000 if ctx.quick else 20000, repeats=ctx.reps(7))
+    return [at_most("estimator_update_us", "wrench estimator update", "µs", runs, 20.0)]
+
+
+@group("mission")
+def _mission(ctx: Context) -> list[Row]:
+    n = ctx.reps(5)
+    ctx.progress(f"in-process paper mission ×{n}")
+    runs = bench_core.bench_mission(ctx.paper, repeats=n)
+    return [at_least("paper_in_process_rtf", "paper mission, in-process", "×", runs, 100.0,
+                     note=f"{min(runs):.0f}–{max(runs):.0f}× over runs")]  # fmt: skip
+
+
+@group("udp")
+def _udp(ctx: Context) -> list[Row]:
+    rtfs, e2e, splits = bench_link.measure(ctx.paper, ctx.reps(3), progress=ctx.progress)
+    med_e2e = statistics.median(e2e)
+    r = at_least("paper_udp_lockstep_rtf", "paper mission, UDP lockstep", "×", rtfs, 30.0,
+                 note=f"end to end with sim-bridge start-up {med_e2e:.0f}×")  # fmt: skip
+    r.extra = {"end_to_end_rtf": med_e2e, "end_to_end_runs": e2e,
+               "split_us": {k: statistics.median(s[k] for s in splits) for k in splits[0]}}  # fmt: skip
+    return [r]
+
+
+@group("replay")
+def _replay(ctx: Context) -> list[Row]:
+    n = ctx.reps(5)
+    ctx.progress(f"replay against pymavlink's raw read ×{n}")
+    raw, rep, n_raw, n_rep = bench_replay.measure(bench_replay.LOG, n)
+    ratios = [b / a for a, b in zip(raw, rep)]
+    mr, mp = statistics.median(raw), statistics.median(rep)
+    ratio = statistics.median(ratios)
+    return [
+        Row("replay_msgs_per_s", "replay (real ArduCopter tlog)", "msg/s", mp, runs=rep,
+            note=f"{n_rep} valid messages"),
+        Row("pymavlink_raw_msgs_per_s", "  pymavlink raw read, same log", "msg/s", mr, runs=raw,
+            note=f"{n_raw} valid messages"),
+        Row("replay_vs_pymavlink", "  replay / pymavlink", "", ratio, target="≥ 0.8", ratio=ratio / 0.8,
+            passed=ratio >= 0.8, runs=ratios),
+    ]  # fmt: skip
+
+
+@group("rotorpy")
+def _rotorpy(ctx: Context) -> list[Row]:
+    try:
+        import rotorpy  # noqa: F401
+    except ImportError:
+        return [Row("rotorpy", "rotorpy comparison", "×", None,
+                    note="not run: rotorpy is not installed (pip install -e '.[bench]'; make bench does)")]  # fmt: skip
+    duration = 4.0 if ctx.quick else bench_rotorpy.DURATION_S
+    sims = ("ours", "rotorpy") if ctx.quick else tuple(bench_rotorpy.FLYERS)
+    res = bench_rotorpy.measure(duration_s=duration, repeats=ctx.reps(3), sims=sims, progress=ctx.progress)
+    rows = []
+    for rate, r in res.items():
+        tag = "1 kHz" if rate == "1000" else f"{rate} Hz"
+        key = f"circle_{rate}hz"
+
+        def err(d: dict) -> str:
+            return f"RMS err {d['rms_err_m'] * 100:.1f} cm, max {d['max_err_m'] * 100:.1f} cm"
+
+        rows.append(Row(f"{key}_rotorpy_rtf", f"hover+circle {tag}: rotorpy", "×", r["rotorpy"]["rtf"],
+                        runs=r["rotorpy"]["rtfs"], note=err(r["rotorpy"]) + " (its loop)"))  # fmt: skip
+        if "rotorpy-simulate" in r:
+            s = r["rotorpy-simulate"]
+            rows.append(Row(f"{key}_rotorpy_simulate_rtf", "  rotorpy via simulate()", "×", s["rtf"], runs=s["rtfs"],
+                            note="with its IMU, mocap, estimator"))  # fmt: skip
+        o = r["ours"]
+        rows.append(Row(f"{key}_ours_rtf", "  ours (plant + Controller)", "×", o["rtf"], target="> rotorpy",
+                        ratio=r["ratio"], passed=r["ratio"] > 1.0, runs=o["rtfs"], note=err(o),
+                        extra={"duration_s": duration}))  # fmt: skip
+    return rows
+
+
+@group("rss")
+def _rss(ctx: Context) -> list[Row]:
+    n = ctx.reps(3)
+    ctx.progress(f"peak RSS of companion run and sim-bridge, paper mission ×{n} (in a small process)")
+    runs = bench_rss.measure_isolated(bench_rss.PAPER, n)
+    floor = max(runs["floor_mb"])
+    rows = [
+        at_most("rss_companion_run_mb", "peak RSS, companion run (direct)", "MB", runs["companion_mb"], 120.0,
+                note=f"max {max(runs['companion_mb']):.1f} MB; paper mission, lockstep"),
+        at_most("rss_sim_bridge_mb", "peak RSS, sim-bridge serve", "MB", runs["sim_bridge_mb"], 120.0,
+                note=f"max {max(runs['sim_bridge_mb']):.1f} MB; floor {floor:.0f} MB (the measuring process)",
+                extra={"floor_mb": floor}),
+    ]  # fmt: skip
+    if not ctx.quick:  # the same over a 10-minute flight: the in-memory logs grow with its length
+        ctx.progress("peak RSS over the 10-minute mission (fault-free-10min.toml) ×1")
+        long = bench_rss.measure_isolated(bench_rss.LONG, 1, timeout_s=900.0)
+        rows += [
+            at_most("rss_companion_run_10min_mb", "  companion run, 10-min mission", "MB", long["companion_mb"], 120.0,
+                    note="fault-free-10min.toml, one run"),
+            at_most("rss_sim_bridge_10min_mb", "  sim-bridge serve, 10-min mission", "MB", long["sim_bridge_mb"],
+                    120.0, note="fault-free-10min.toml, one run"),
+        ]  # fmt: skip
+    return rows
+
+
+# --- output --------------------------------------------------------------------------
+
+
+def _num(v: float | None) -> str:
+    if v is None:
+        return "—"
+    if not math.isfinite(v):
+        return str(v)
+    a = abs(v)
+    return f"{v:,.0f}" if a >= 1000 else f"{v:.1f}" if a >= 10 else f"{v:.2f}"
+
+
+def format_table(rows: list[Row]) -> str:
+    head = ["figure", "median", "p99", "target", "ratio", "pass", "notes"]
+    body = []
+    for r in rows:
+        unit = f" {r.unit}" if r.unit and r.unit != "×" else r.unit
+        med = "—" if r.median is None else _num(r.median) + unit
+        p99 = "" if r.p99 is None else _num(r.p99) + unit
+        ok = "" if r.passed is None else "PASS" if r.passed else "FAIL"
+        body.append([r.figure, med, p99, r.target, "" if r.ratio is None else f"{r.ratio:.2f}", ok, r.note])
+    w = [max(len(x[i]) for x in [head] + body) for i in range(len(head))]
+    right = {1, 2, 4}
+    lines = ["  ".join(c.rjust(w[i]) if i in right else c.ljust(w[i]) for i, c in enumerate(head)).rstrip()]
+    lines.append("  ".join("-" * n for n in w))
+    for x in body:
+        lines.append("  ".join(c.rjust(w[i]) if i in right else c.ljust(w[i]) for i, c in enumerate(x)).rstrip())
+    return "\n".join(lines)
+
+
+def machine_info() -> dict:
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "git_commit": git("rev-parse", "HEAD"),
+        "git_dirty": None if status is None else bool(status),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "python": platform.python_version(),
+        "implementation": platform.python_implementation(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": _cpu_model(),
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+
+
+def compiled_modules() -> list[str]:
+    """The project's modules this process loaded as compiled extensions (a fast path), if any."""
+    out = []
+    for name, mod in list(sys.modules.items()):
+        f = getattr(mod, "__file__", None) or ""
+        if name.split(".")[0] in ("companion", "sim_bridge") and not f.endswith(".py"):
+            out.append(name)
+    return sorted(out)
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def run(names: list[str], quick: bool, progress: Callable[[str], None]) -> list[Row]:
+    """The chosen groups in table order; a group that fails becomes one FAIL row saying why,
+    so a long run keeps what the others measured."""
+    ctx = Context(quick, progress)
+    rows: list[Row] = []
+    for name, fn in GROUPS:
+        if name not in names:
+            continue
+        try:
+            rows += fn(ctx)
+        except Exception as e:  # reported in the table and in the exit code
+            why = (str(e).strip().splitlines() or [type(e).__name__])[-1][:160]
+            progress(f"{name}: failed: {why}")
+            rows.append(Row(f"{name}_error", f"{name}: not measured", "", None, passed=False,
+                            note=f"error: {why}"))  # fmt: skip
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    names = [n for n, _ in GROUPS]
+    ap = argparse.ArgumentParser(prog="bench_all.py", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--json", metavar="PATH", default=str(ROOT / "out" / "bench.json"),
+                    help="where to write the table as JSON (default out/bench.json)")  # fmt: skip
+    ap.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs (a smoke test)")
+    ap.add_argument("--only", nargs="+", metavar="NAME", help=f"only these row groups: {', '.join(names)}")
+    a = ap.parse_args(argv)
+    unknown = [n for n in a.only or [] if n not in names]
+    if unknown:
+        print(f"bench_all.py: error: --only {' '.join(unknown)}: unknown (choose from {', '.join(names)})",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        print(f"[bench {time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    info = machine_info()
+    rows = run(a.only or names, a.quick, progress)
+    info["compiled_modules"] = compiled_modules()
+    progress("done")
+    commit = (info["git_commit"] or "?")[:10] + (" (dirty)" if info["git_dirty"] else "")
+    print(f"benchmarks{' (--quick)' if a.quick else ''} · {info['date']} · commit {commit} · {info['cpu_count']} CPUs"
+          f" · Python {info['python']}")  # fmt: skip
+    print(format_table(rows))
+    out = Path(a.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"machine": info, "quick": a.quick, "wall_s": time.perf_counter() - t0, "rows": [asdict(r) for r in rows]}
+    out.write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n")
+    print(f"written to {out}")
+    return 1 if any(r.key.endswith("_error") for r in rows) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

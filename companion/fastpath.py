@@ -14,6 +14,8 @@ instead, with one warning on stderr when the cause is staleness.
 
 from __future__ import annotations
 
+import copyreg
+import dataclasses
 import hashlib
 import importlib.abc
 import importlib.machinery
@@ -98,6 +100,59 @@ class _SourceFirst(importlib.abc.MetaPathFinder):
         return importlib.util.spec_from_file_location(fullname, src)
 
 
+def _rebuild(cls: type, kwargs: dict):
+    return cls(**kwargs)
+
+
+def _reduce_dataclass(obj):
+    return _rebuild, (type(obj), {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj) if f.init})
+
+
+def register_pickling(module) -> None:
+    """mypyc's frozen dataclasses unpickle by assigning their fields, which the frozen
+    class refuses: pickle them through their constructor instead (copyreg)."""
+    for v in vars(module).values():
+        if isinstance(v, type) and v.__module__ == module.__name__ and dataclasses.is_dataclass(v):
+            if v.__dataclass_params__.frozen:  # type: ignore[attr-defined]
+                copyreg.pickle(v, _reduce_dataclass)
+
+
+class _RegisteringLoader(importlib.abc.Loader):
+    def __init__(self, inner, finder: _CompiledPickling) -> None:
+        self.inner = inner
+        self.finder = finder
+
+    def create_module(self, spec):
+        return self.inner.create_module(spec)
+
+    def exec_module(self, module) -> None:
+        self.inner.exec_module(module)
+        # mypyc initializes the modules one imports inside its shared library, past the
+        # import system: register every fast module loaded so far
+        for name in self.finder.names - self.finder.done:
+            mod = sys.modules.get(name)
+            if mod is not None:
+                register_pickling(mod)
+                self.finder.done.add(name)
+
+
+class _CompiledPickling(importlib.abc.MetaPathFinder):
+    """Finds the compiled fast modules as usual and fixes their pickling once loaded."""
+
+    def __init__(self, names: set[str]) -> None:
+        self.names = names
+        self.done: set[str] = set()
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname not in self.names:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None:
+            return None
+        spec.loader = _RegisteringLoader(spec.loader, self)
+        return spec
+
+
 _active: str | None = None
 
 
@@ -133,6 +188,7 @@ def activate() -> str:
         sys.meta_path.insert(0, _SourceFirst(names))
         _active = _active or "interpreted"
     else:
+        sys.meta_path.insert(0, _CompiledPickling(names))
         _active = "compiled"
     return _active
 

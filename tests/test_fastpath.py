@@ -110,3 +110,18 @@ def test_the_compiled_modules_load_from_any_working_directory(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60,
                          check=True)  # fmt: skip
     assert out.stdout.split() == ["compiled", "False"], out.stderr
+
+
+def test_compiled_missions_pickle_through_their_constructors(tmp_path):
+    """mypyc's frozen dataclasses cannot unpickle by assigning fields; the fast path registers
+    constructor-based pickling, so process pools can ship missions (fresh process, compiled)."""
+    code = (
+        "import pickle, sys\n"
+        "from companion import fastpath\n"
+        "from companion.mission.schema import load_mission\n"
+        "ms = load_mission(sys.argv[1])\n"
+        "print(fastpath.activate(), pickle.loads(pickle.dumps(ms)) == ms)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "configs" / "missions" / "paper-realistic.toml")],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert out.stdout.split() == ["compiled", "True"], out.stderr

@@ -149,7 +149,24 @@ def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True, tl
 
 
 def cmd_mission_run(a: argparse.Namespace) -> int:
-    ms = _load(a.mission)
+    row = None
+    if a.from_campaign:
+        from companion.campaign.cli import campaign_mission
+
+        if a.mission:
+            print("companion: error: give MISSION.toml or --from-campaign ROWS:RUN, not both", file=sys.stderr)
+            return EXIT_USAGE
+        if a.out:
+            print("companion: error: --out's report replays against a mission file; with --from-campaign use "
+                  "--json, --plots or --tlog", file=sys.stderr)  # fmt: skip
+            return EXIT_USAGE
+        sim_file_dir = None if a.in_process else Path("out") / "campaigns" / "missions"  # what sim-bridge reads
+        ms, row, scenario = campaign_mission(a.from_campaign, a.variant, sim_file_dir)
+    elif not a.mission:
+        print("companion: error: MISSION.toml (or --from-campaign ROWS:RUN) is required", file=sys.stderr)
+        return EXIT_USAGE
+    else:
+        ms = _load(a.mission)
     if a.seed is not None:
         ms = replace(ms, seed=a.seed)
     if a.speed is not None and a.in_process:
@@ -191,6 +208,11 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
     _print_table(["metric", "value"], [list(x) for x in metrics_rows(m)])
     print()
     _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
+    if a.from_campaign:
+        from companion.campaign.cli import compare_with_row, print_comparison
+
+        m["campaign_row"] = compare_with_row(r, m, row, scenario, ms.seed)
+        print_comparison(m["campaign_row"])
     print(f"\n{'PASSED' if passed else 'FAILED'}")
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
@@ -397,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly MISSION.toml with the truth model in-process, print the SPEC §9 metrics "
         "and the mission's own criteria. Exit 0 when every criterion passes, 1 otherwise.",
     )
-    run.add_argument("mission", metavar="MISSION.toml", help="mission file (see configs/missions/)")
+    run.add_argument("mission", metavar="MISSION.toml", nargs="?", help="mission file (see configs/missions/)")
     run.add_argument(
         "--variant",
         choices=VARIANTS,
@@ -421,6 +443,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--speed", type=float, metavar="FACTOR",
                      help="real-time mode: the simulator runs at FACTOR × wall clock instead of lockstep and "
                      "counts missed control deadlines")  # fmt: skip
+    from companion.campaign.cli import ROWSPEC_HELP
+    from companion.campaign.cli import add_parser as add_campaign_parser
+
+    run.add_argument("--from-campaign", metavar="ROWS:RUN", help=ROWSPEC_HELP)
     run.set_defaults(func=cmd_mission_run)
 
     cmp_ = msub.add_parser(
@@ -511,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("-o", "--out", metavar="HTML", help="output page (default: DIR/report.html or LOG.html)")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=cmd_report)
+    add_campaign_parser(sub)
     return p
 
 

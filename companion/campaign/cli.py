@@ -17,6 +17,7 @@ from companion.campaign.runner import (
     Collected,
     DaskError,
     RowWriter,
+    batch_executor,
     dask_executor,
     pool_executor,
     read_rows,
@@ -93,6 +94,9 @@ def add_parser(sub: Any) -> None:
     cp.add_argument("--dask-timeout", type=float, default=300.0, metavar="S",
                     help="give up when no run has finished for S seconds (default 300), or when the scheduler "
                     "does not answer within S (at most 30) seconds")  # fmt: skip
+    cp.add_argument("--batch", type=int, metavar="N", help="fly N runs of a variant together with the batch "
+                    "simulator (plants stepped as arrays over scenarios) in each local worker; the same rows as "
+                    "one by one")  # fmt: skip
     cp.add_argument("--runs", type=int, metavar="N", help="fly only runs 0 … N−1 (the same scenarios the full "
                     "campaign gives them)")  # fmt: skip
     cp.add_argument("--variants", nargs="+", choices=VARIANTS, metavar="VARIANT",
@@ -114,6 +118,10 @@ def cmd_campaign(a: argparse.Namespace) -> int:
         return _usage(f"--workers must be at least 1, got {a.workers}")
     if a.workers is not None and a.dask:
         return _usage("--workers sizes the local pool; with --dask the scheduler's workers run the campaign")
+    if a.batch is not None and a.batch < 1:
+        return _usage(f"--batch must be at least 1, got {a.batch}")
+    if a.batch is not None and a.dask:
+        return _usage("--batch runs in the local pool; it does not combine with --dask")
     if a.runs is not None and a.runs < 1:
         return _usage(f"--runs must be at least 1, got {a.runs}")
     if not a.dask_timeout > 0:
@@ -136,6 +144,8 @@ def cmd_campaign(a: argparse.Namespace) -> int:
 
         n = a.workers or os.cpu_count() or 1
         executor, where = pool_executor(n), ("this process" if n == 1 else f"a local pool of {n} processes")
+        if a.batch:
+            executor, where = batch_executor(a.batch, n), f"{where}, batches of {a.batch}"
     if not a.quiet:
         print(f"companion: campaign {sw.name} ({sw.source}): {runs} runs × {len(variants)} variants "
               f"({', '.join(variants)}) on {sw.base_ref}, seed {sw.seed}, on {where}", file=sys.stderr)  # fmt: skip

@@ -156,6 +156,60 @@ def pool_executor(workers: int | None = None) -> Executor:
     return run
 
 
+def execute_batch(specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
+    """Fly specs of one variant together with the batch simulator (companion/mission/
+    batch_runner.py) and return their rows, in order."""
+    from companion.mission.batch_runner import run_batch
+
+    results = run_batch([s.mission() for s in specs], specs[0].variant)
+    return [campaign_row(r, campaign=s.campaign, run=s.run, seed=s.scenario["seed"], scenario=s.scenario_json)
+            for s, r in zip(specs, results)]  # fmt: skip
+
+
+def batch_chunks(specs: Sequence[RunSpec], size: int) -> list[list[RunSpec]]:
+    """Specs cut into batches of at most `size` that can fly together: one variant and one
+    batch key (vehicle, physics and control rates) each."""
+    from companion.mission.batch_runner import batch_key
+
+    groups: dict[tuple, list[RunSpec]] = {}
+    for s in specs:
+        groups.setdefault((s.variant, batch_key(s.mission())), []).append(s)
+    return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+
+
+def batch_executor(size: int, workers: int | None = None) -> Executor:
+    """Batches of `size` runs flown together, over a local pool of `workers` processes
+    (1: this process). A batch that raises reports the error for each of its runs."""
+    n = workers or os.cpu_count() or 1
+
+    def run(specs: Sequence[RunSpec]) -> Iterator[Outcome]:
+        chunks = batch_chunks(specs, size)
+        if n == 1:
+            for c in chunks:
+                try:
+                    yield from zip(c, execute_batch(c))
+                except Exception as e:
+                    yield from ((s, _error_text(e)) for s in c)
+            return
+        ctx = multiprocessing.get_context("spawn")
+        pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)) or 1, mp_context=ctx, initializer=_worker_init)
+        try:
+            todo = {pool.submit(execute_batch, c): c for c in chunks}
+            while todo:
+                done, _ = wait(todo, return_when=FIRST_COMPLETED)
+                for f in done:
+                    c = todo.pop(f)
+                    e = f.exception()
+                    if e is not None:
+                        yield from ((s, _error_text(e)) for s in c)
+                    else:
+                        yield from zip(c, f.result())
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    return run
+
+
 class DaskError(Exception):
     """A Dask scheduler that cannot be reached or used, phrased as one line."""
 

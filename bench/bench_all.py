@@ -7,6 +7,8 @@ Row groups, in order (`--only NAME...` picks some):
   step       physics step (RK4), µs (target ≤ 20 µs, issue 2)              bench_core
   estimator  wrench estimator update, µs (target ≤ 20 µs, issue 7)        bench_core
   mission    in-process paper mission, real-time factor (target ≥ 100×)  bench_core
+  fastpath   the same, interpreted (APF_PURE=1) beside compiled: the speed-up
+  batch      the batch simulator against the same missions one by one
   udp        UDP lockstep paper mission, real-time factor (target ≥ 30×) bench_link
   replay     replay msg/s against pymavlink's raw read (target ≥ 0.80)    bench_replay
   rotorpy    hover-and-circle at 100 Hz and 1 kHz, ours and rotorpy's RTF bench_rotorpy
@@ -136,6 +138,67 @@ def _mission(ctx: Context) -> list[Row]:
     runs = bench_core.bench_mission(ctx.paper, repeats=n)
     return [at_least("paper_in_process_rtf", "paper mission, in-process", "×", runs, 100.0,
                      note=f"{min(runs):.0f}–{max(runs):.0f}× over runs")]  # fmt: skip
+
+
+_PURE_MISSION = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import bench_core
+from companion import fastpath
+from companion.mission.schema import load_mission
+print(json.dumps({"mode": fastpath.activate(), "rtf": bench_core.bench_mission(load_mission(bench_core.PAPER),
+                  repeats=int(sys.argv[2]))}))
+"""
+
+
+@group("fastpath")
+def _fastpath(ctx: Context) -> list[Row]:
+    """What the compiled core bought: the same in-process mission with the interpreted
+    sources (APF_PURE=1, a child process) beside the compiled one, in the same run."""
+    from companion import fastpath
+
+    n = ctx.reps(3)
+    ctx.progress(f"in-process paper mission, interpreted (APF_PURE=1) and compiled ×{n}")
+    env = dict(os.environ, APF_PURE="1")
+    out = subprocess.run([sys.executable, "-c", _PURE_MISSION, str(Path(__file__).resolve().parent), str(n)],
+                         env=env, capture_output=True, text=True, timeout=900, check=True)  # fmt: skip
+    pure = json.loads(out.stdout.strip().splitlines()[-1])
+    comp = bench_core.bench_mission(ctx.paper, repeats=n)
+    mode = fastpath.activate()
+    ratio = statistics.median(comp) / statistics.median(pure["rtf"])
+    return [
+        Row("paper_in_process_interpreted_rtf", "paper mission, interpreted sources", "×",
+            statistics.median(pure["rtf"]), runs=pure["rtf"], note="APF_PURE=1"),
+        Row("paper_in_process_compiled_rtf", f"  {mode} (this process)", "×", statistics.median(comp), runs=comp),
+        Row("fastpath_speedup", "  compiled / interpreted", "", ratio, note="mypyc, same source, same bits"),
+    ]  # fmt: skip
+
+
+@group("batch")
+def _batch(ctx: Context) -> list[Row]:
+    """The batch simulator against the same missions flown one by one (one process)."""
+    from dataclasses import replace
+
+    from companion.mission.batch_runner import run_batch
+    from companion.mission.runner import run_mission
+
+    n, dur = (16, 2.0) if ctx.quick else (200, 10.0)
+    ms = ctx.paper
+    mss = [replace(ms, duration_s=dur, start=(0.02 * i, 0.0, 0.0)) for i in range(n)]
+    ctx.progress(f"batch simulator: {n} paper scenarios × {dur:g} s together, then one by one")
+    t0 = time.perf_counter()
+    run_batch(mss)
+    tb = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for m in mss:
+        run_mission(m)
+    to = time.perf_counter() - t0
+    sim = n * dur
+    return [
+        Row("batch_rtf", f"batch of {n} scenarios", "×", sim / tb, note=f"{tb:.1f} s wall for {sim:.0f} sim-s"),
+        Row("one_by_one_rtf", "  the same one by one", "×", sim / to, note=f"{to:.1f} s wall"),
+        Row("batch_vs_one_by_one", "  batch / one by one", "", to / tb),
+    ]  # fmt: skip
 
 
 @group("udp")

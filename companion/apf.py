@@ -43,6 +43,38 @@ class APFGains:
     # The planar field is singular at d → r_c; the denominator d² − r_c² is
     # floored at this fraction of r_p² − r_c² so it never yields inf/NaN.
     singular_floor: float = 0.02
+    # Tracking margin δ on the collision radius in the planar field (improved and literal
+    # forms): the field is singular at r_c + δ instead of r_c, so the reference keeps δ
+    # between itself and the cylinder for the vehicle's tracking error and size. 0 is the
+    # SPEC's field; capped at half of r_p − r_c so the safety band never vanishes.
+    rc_margin_m: float = 0.0
+    # Top guard (reference generator, improved and literal forms): while the reference is
+    # within r_c + top_guard_margin_m of an obstacle's axis and no lower than
+    # top_guard_height_m below its top, its descent is braked (at most top_guard_brake_mps2)
+    # so that it stops top_guard_height_m above the top — it may not come down onto the
+    # cylinder. The SPEC's field has no force above z_oi, so after an escape (the trap flag
+    # off) the attraction brings the reference straight down on whatever it is over.
+    # top_guard_height_m = 0 turns it off (the SPEC's behaviour).
+    top_guard_height_m: float = 0.0
+    top_guard_margin_m: float = 0.5
+    top_guard_brake_mps2: float = 2.0
+    # Speed limits of the reference (like PX4's MPC_Z_VEL_MAX_DN and MPC_XY_VEL_MAX): the
+    # SPEC's virtual mass has none, and after an escape it comes down at 3 m/s and runs at
+    # 3–4 m/s into the next field, faster than a lagging, fault-weakened vehicle can brake
+    # behind it. inf: no limit (the SPEC's behaviour).
+    v_down_max_mps: float = math.inf
+    v_xy_max_mps: float = math.inf
+    # Approach braking (m/s²): below an obstacle's top (+ top_guard_height_m) the reference
+    # closes on its collision cylinder no faster than it could stop at this deceleration
+    # before r_c + rc_margin_m, v_close ≤ √(2 a (d − r_c − δ)). The planar field alone rises
+    # from 0 to its singularity within r_p − r_c (≈1 m, 0.4 s at 2.5 m/s): faster than the
+    # vehicle's attitude follows, so it overshoots the braking reference into the cylinder.
+    # inf: off (the SPEC's field).
+    approach_brake_mps2: float = math.inf
+    # Tilt limit of the reference's force (deg), below the position loop's tilt_max_deg so
+    # the tracking loop keeps authority to correct |z3| while the reference brakes at its
+    # limit; inf: the same limit as the position loop (the SPEC's single projection).
+    reference_tilt_max_deg: float = math.inf
 
 
 @dataclass(slots=True)
@@ -74,10 +106,12 @@ def attraction(p: Vec3, v: Vec3, p_t: Vec3, v_t: Vec3, a_t: Vec3, m: float, K: V
 def planar_repulsion(dx: float, dy: float, ob: Obstacle, gains: APFGains) -> tuple[float, float]:
     """planar_i = k_rep · 4 (r_p² − r_c²)(r_p² − d²)/(d² − r_c²)³ · p_ixy  (= −∇R_i, points away).
 
-    R_i = ((r_p² − d²)/(d² − r_c²))². Denominator floored (clamped singularity).
+    R_i = ((r_p² − d²)/(d² − r_c²))². Denominator floored (clamped singularity). With a
+    tracking margin δ (gains.rc_margin_m) r_c reads r_c + δ throughout.
     """
     d2 = dx * dx + dy * dy
-    rp2, rc2 = ob.r_p * ob.r_p, ob.r_c * ob.r_c
+    rc = ob.r_c + min(gains.rc_margin_m, 0.5 * (ob.r_p - ob.r_c))
+    rp2, rc2 = ob.r_p * ob.r_p, rc * rc
     den = max(d2 - rc2, gains.singular_floor * (rp2 - rc2))
     s = gains.k_rep * 4.0 * (rp2 - rc2) * (rp2 - d2) / (den * den * den)
     if d2 < 1e-18:  # on the axis: push along +x deterministically

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from companion.apf import IMPROVED, APFGains, Obstacle, attraction, repulsion
+from companion.apf import IMPROVED, TRADITIONAL, APFGains, Obstacle, attraction, repulsion
 
 Vec3 = tuple[float, float, float]
 
@@ -54,6 +54,91 @@ def project_force(F: Vec3, m: float, g: float, lim: FeasibleForce, f_total_max: 
     return (fx, fy, fz), cut
 
 
+# Top guard: gain of the guard's vertical-velocity loop (1/s) and the climb rate per metre
+# the reference is below the guard height (1/s).
+GUARD_KV = 5.0
+GUARD_CLIMB = 2.0
+
+
+def top_guard_lift(p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], gains: APFGains, m: float, Kz: float,
+                   g: float) -> float:  # fmt: skip
+    """The least vertical force that keeps the reference from coming down onto an obstacle's
+    top (APFGains.top_guard_*); -inf when no obstacle's guard binds.
+
+    Over obstacle i (z > z_oi − h, and d < r_c + margin + |v_xy| t_stop: within the
+    footprint or reaching it before a descent at v_z could be stopped, t_stop = −v_z / a_b)
+    the descent rate is bounded by a braking profile that stops at z_f = z_oi + h:
+    v_z ≥ −√(2 a_b (z − z_f)) above z_f, and a climb of GUARD_CLIMB·(z_f − z) below it. A
+    velocity loop (with the profile's deceleration as feed-forward) gives the force; the
+    caller takes max(F_z, this).
+    """
+    h = gains.top_guard_height_m
+    if h <= 0.0:
+        return -math.inf
+    x, y, z = p
+    v_min = -math.inf
+    braking = False
+    reach = math.hypot(v[0], v[1]) * max(-v[2], 0.0) / gains.top_guard_brake_mps2
+    for ob in obstacles:
+        if z < ob.z_o - h:
+            continue
+        r = ob.r_c + gains.top_guard_margin_m + reach
+        dx, dy = x - ob.x, y - ob.y
+        if dx * dx + dy * dy >= r * r:
+            continue
+        gap = z - (ob.z_o + h)
+        vm = -math.sqrt(2.0 * gains.top_guard_brake_mps2 * gap) if gap > 0.0 else -GUARD_CLIMB * gap
+        if vm > v_min:
+            v_min, braking = vm, gap > 0.0
+    if v[2] >= v_min:
+        return -math.inf
+    ff = gains.top_guard_brake_mps2 if braking else 0.0
+    return m * (g + ff + GUARD_KV * (v_min - v[2])) + Kz * v[2]
+
+
+def speed_limit(F: Vec3, p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], m: float, K: Vec3, g: float,
+                gains: APFGains) -> Vec3:  # fmt: skip
+    """Cap the force so the virtual mass's descent rate and horizontal speed return to
+    APFGains.v_down_max_mps / v_xy_max_mps, and its closing speed on each obstacle to the
+    approach-braking profile (a velocity loop of gain GUARD_KV on the excess, with the
+    profile's deceleration as feed-forward). Each cap limits only the force along its own
+    direction, so the sideways push of the repulsion is kept."""
+    fx, fy, fz = F
+    ab = gains.approach_brake_mps2
+    if ab < math.inf:
+        delta = gains.rc_margin_m
+        for ob in obstacles:
+            if p[2] >= ob.z_o + gains.top_guard_height_m:
+                continue
+            dx, dy = p[0] - ob.x, p[1] - ob.y
+            d = math.hypot(dx, dy)
+            if d < 1e-9:
+                continue
+            nx, ny = -dx / d, -dy / d  # toward the obstacle's axis
+            close = v[0] * nx + v[1] * ny
+            if close <= 0.0:
+                continue
+            c_max = math.sqrt(2.0 * ab * max(d - ob.r_c - min(delta, 0.5 * (ob.r_p - ob.r_c)), 0.0))
+            if close <= c_max:
+                continue
+            along = fx * nx + fy * ny
+            cap = (K[0] * nx * nx + K[1] * ny * ny) * close - m * (ab + GUARD_KV * (close - c_max))
+            if along > cap:
+                fx, fy = fx + (cap - along) * nx, fy + (cap - along) * ny
+    vdn = gains.v_down_max_mps
+    if v[2] < -vdn:
+        fz = max(fz, m * (g + GUARD_KV * (-vdn - v[2])) + K[2] * v[2])
+    s = math.hypot(v[0], v[1])
+    vmax = gains.v_xy_max_mps
+    if s > vmax:
+        ux, uy = v[0] / s, v[1] / s
+        along = fx * ux + fy * uy
+        cap = (K[0] * ux * ux + K[1] * uy * uy) * s - m * GUARD_KV * (s - vmax)
+        if along > cap:
+            fx, fy = fx + (cap - along) * ux, fy + (cap - along) * uy
+    return (fx, fy, fz)
+
+
 @dataclass
 class ReferenceOutput:
     p_d: Vec3
@@ -84,6 +169,8 @@ class ReferenceGenerator:
         self.gains = gains
         self.form = form
         self.limits = limits
+        if gains.reference_tilt_max_deg < limits.tilt_max_deg:
+            self.limits = FeasibleForce(limits.lift_floor_frac, gains.reference_tilt_max_deg, limits.thrust_frac)
         self.leash_m = leash_m
         self.p_r: list[float] | None = None
         self.v_r = [0.0, 0.0, 0.0]
@@ -115,6 +202,11 @@ class ReferenceGenerator:
         fa = attraction(pr, vr, p_t, v_t, a_t, self.m, self.K, self.g, self.gains)
         rep = repulsion(pr, p_t, self.obstacles, self.gains, self.form)
         F = (fa[0] + rep.force[0], fa[1] + rep.force[1], fa[2] + rep.force[2])
+        if self.form != TRADITIONAL:  # the traditional baseline stays the paper's (6)–(9)
+            fz_min = top_guard_lift(pr, vr, self.obstacles, self.gains, self.m, self.K[2], self.g)
+            if F[2] < fz_min:
+                F = (F[0], F[1], fz_min)
+            F = speed_limit(F, pr, vr, self.obstacles, self.m, self.K, self.g, self.gains)
         self.F, self.projected = project_force(F, self.m, self.g, self.limits, f_total_max)
         self.trapped = rep.trapped
         return re

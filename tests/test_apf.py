@@ -248,3 +248,20 @@ def test_attraction_hover_at_target_is_weight():
     # displaced below the target: pulled up; ahead in x: pulled back
     f = attraction((2.0, 2.0, 8.0), (0.0, 0.0, 0.0), (1.0, 2.0, 9.0), (0, 0, 0), (0, 0, 0), m, K, g, GAINS)
     assert f[0] < 0.0 and f[2] > m * g
+
+
+def test_rc_margin_moves_the_singularity_out_by_delta():
+    """With rc_margin_m = δ the planar field is the SPEC's field of a cylinder of radius
+    r_c + δ: equal at the same point, and clamped (its largest value) already at r_c + δ."""
+    ob = Obstacle(0.0, 0.0, 12.0, 2.0, 1.0)
+    wide = Obstacle(0.0, 0.0, 12.0, 2.0, 1.3)
+    g = APFGains(rc_margin_m=0.3)
+    for d in (1.35, 1.5, 1.9):
+        assert planar_repulsion(d, 0.0, ob, g) == pytest.approx(planar_repulsion(d, 0.0, wide, GAINS), rel=1e-12)
+    # at r_c + δ the margin's field is already at its clamp, far above the SPEC's field there
+    at = planar_repulsion(1.3, 0.0, ob, g)[0]
+    assert at > 100.0 * planar_repulsion(1.3, 0.0, ob, GAINS)[0] > 0.0
+    # δ is capped at half of r_p − r_c: a huge margin still leaves a finite field band
+    assert planar_repulsion(1.6, 0.0, ob, APFGains(rc_margin_m=5.0)) == pytest.approx(
+        planar_repulsion(1.6, 0.0, Obstacle(0.0, 0.0, 12.0, 2.0, 1.5), GAINS), rel=1e-12)
+    assert planar_repulsion(1.6, 0.0, ob, APFGains()) == planar_repulsion(1.6, 0.0, ob, GAINS)

@@ -9,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from companion.apf import APFGains, Obstacle
-from companion.reference import FeasibleForce, ReferenceGenerator, project_force
+from companion.reference import FeasibleForce, ReferenceGenerator, project_force, speed_limit, top_guard_lift
 
 SETTINGS = settings(max_examples=200, deadline=None)
 REL = 1e-9  # float slack on the inequalities
@@ -126,3 +126,96 @@ def test_reference_generator_leash_reanchors():
     assert rg.reanchor_count == 1
     assert rg.output().p_d == pytest.approx((0.0, 0.0, 12.0))
     assert rg.force_update((0.0, 0.0, 12.5), (0, 0, 0), (0.0, 0.0, 9.0), (0, 0, 0), (0, 0, 0), math.inf) is False
+
+
+# --- issue-6 planner options (all off by default: the SPEC's reference) ------------------
+
+M, G, KD = 0.55, 9.81, (0.01, 0.01, 0.01)
+OB = Obstacle(0.0, 0.0, 11.0, 2.0, 1.0)
+
+
+def _fly(rg: ReferenceGenerator, p0, v0, p_t, v_t, seconds: float, dt: float = 0.004):
+    """Propagate the virtual mass from (p0, v0) toward a target moving at v_t; the path of
+    p_d, the real state following it exactly (no leash breaks)."""
+    rg.anchor(p0, v0)
+    path = []
+    for k in range(int(seconds / dt)):
+        pt = (p_t[0] + v_t[0] * k * dt, p_t[1] + v_t[1] * k * dt, p_t[2])
+        out = rg.output()
+        rg.force_update(out.p_d, out.v_d, pt, v_t, (0.0, 0.0, 0.0), 16.0)
+        rg.propagate(dt)
+        path.append((rg.output().p_d, rg.output().v_d))
+    return path
+
+
+def test_top_guard_lift_off_by_default_and_binds_only_over_the_top():
+    g = APFGains(top_guard_height_m=0.8)
+    over, fast_down = (0.5, 0.0, 12.5), (0.0, 0.0, -3.0)
+    assert top_guard_lift(over, fast_down, (OB,), APFGains(), M, 0.01, G) == -math.inf  # off: the SPEC
+    assert top_guard_lift(over, fast_down, (OB,), g, M, 0.01, G) > M * G  # brakes the descent
+    assert top_guard_lift(over, (0.0, 0.0, 0.5), (OB,), g, M, 0.01, G) == -math.inf  # climbing: free
+    assert top_guard_lift((2.0, 0.0, 12.5), fast_down, (OB,), g, M, 0.01, G) == -math.inf  # clear of r_c + 0.5
+    assert top_guard_lift((0.5, 0.0, 9.0), fast_down, (OB,), g, M, 0.01, G) == -math.inf  # side: planar's job
+    # a fast horizontal approach widens the footprint by the distance covered while braking
+    assert top_guard_lift((3.0, 0.0, 12.5), (-2.0, 0.0, -3.0), (OB,), g, M, 0.01, G) > M * G
+
+
+def test_top_guard_stops_a_descending_reference_above_the_obstacle():
+    """After an escape the reference comes down at 3 m/s toward the 9 m follow height while
+    over an 11 m obstacle: with the guard it stops 0.8 m over the top (the SPEC's reference
+    goes straight through it), then rejoins once the target has led it off the footprint."""
+    kw = dict(m=M, K=KD, g=G, obstacles=(OB,))
+    spec = _fly(ReferenceGenerator(gains=APFGains(), **kw), (0.3, 0.0, 13.5), (0.0, 0.0, -3.0),
+                (0.3, 0.0, 9.0), (0.0, 0.0, 0.0), 3.0)  # fmt: skip
+    assert min(p[2] for p, _ in spec) < OB.z_o  # the SPEC's reference enters the cylinder
+    guarded = _fly(ReferenceGenerator(gains=APFGains(top_guard_height_m=0.8), **kw), (0.3, 0.0, 13.5),
+                   (0.0, 0.0, -3.0), (0.3, 0.0, 9.0), (0.0, 0.0, 0.0), 6.0)  # fmt: skip
+    z_low = min(p[2] for p, _ in guarded)
+    assert OB.z_o + 0.7 < z_low < OB.z_o + 0.9  # held at z_o + 0.8 (no undershoot into the top)
+    moving = _fly(ReferenceGenerator(gains=APFGains(top_guard_height_m=0.8), **kw), (0.3, 0.0, 13.5),
+                  (0.0, 0.0, -3.0), (0.3, 0.0, 9.0), (0.0, 1.0, 0.0), 20.0)  # fmt: skip
+    for p, _ in moving:  # never inside the cylinder, and down at the follow height at the end
+        assert not (math.hypot(p[0], p[1]) < OB.r_c and p[2] < OB.z_o)
+    assert moving[-1][0][2] == pytest.approx(9.0, abs=0.05)
+
+
+def test_speed_limits_cap_descent_and_horizontal_speed():
+    g = APFGains(v_down_max_mps=1.5, v_xy_max_mps=2.0)
+    path = _fly(ReferenceGenerator(M, KD, G, (), g), (0.0, 0.0, 20.0), (0.0, 0.0, 0.0), (15.0, 0.0, 9.0),
+                (0.0, 0.0, 0.0), 6.0)  # fmt: skip
+    assert min(v[2] for _, v in path) > -1.5 - 0.05
+    assert max(math.hypot(v[0], v[1]) for _, v in path) < 2.0 + 0.05
+    free = _fly(ReferenceGenerator(M, KD, G, (), APFGains()), (0.0, 0.0, 20.0), (0.0, 0.0, 0.0),
+                (15.0, 0.0, 9.0), (0.0, 0.0, 0.0), 6.0)  # fmt: skip
+    assert min(v[2] for _, v in free) < -2.5 and max(math.hypot(v[0], v[1]) for _, v in free) > 3.0
+    # the cap acts only along the velocity: a sideways force passes unchanged
+    F = speed_limit((0.0, 3.0, M * G), (0.0, 0.0, 9.0), (3.0, 0.0, 0.0), (), M, KD, G, g)
+    assert F[1] == 3.0 and F[0] < 0.0 and F[2] == M * G
+
+
+def test_approach_braking_keeps_the_reference_outside_r_c_plus_delta():
+    """Flying at a cylinder at 2.5 m/s (target behind it): with approach braking the
+    reference slows on the √(2 a d) profile and stays outside r_c + δ; the field alone
+    lets it reach deep into the margin band."""
+    ob = Obstacle(4.0, 0.0, 12.0, 2.0, 1.0)
+
+    def closest(gains: APFGains) -> float:
+        path = _fly(ReferenceGenerator(M, KD, G, (ob,), gains), (0.0, 0.0, 9.0), (2.5, 0.0, 0.0),
+                    (4.0, 0.0, 9.0), (0.0, 0.0, 0.0), 4.0)  # fmt: skip
+        return min(math.hypot(p[0] - ob.x, p[1] - ob.y) for p, _ in path)
+
+    delta = 0.3
+    braked = closest(APFGains(rc_margin_m=delta, approach_brake_mps2=2.0))
+    assert braked > ob.r_c + delta
+    assert closest(APFGains(rc_margin_m=delta)) < braked - 0.05
+
+
+def test_reference_tilt_limit_applies_to_the_reference_only():
+    lim = FeasibleForce(tilt_max_deg=35.0)
+    rg = ReferenceGenerator(M, KD, G, (), APFGains(reference_tilt_max_deg=25.0), limits=lim)
+    assert rg.limits.tilt_max_deg == 25.0 and lim.tilt_max_deg == 35.0
+    rg.force_update((0.0, 0.0, 9.0), (0.0, 0.0, 0.0), (50.0, 0.0, 9.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 16.0)
+    fx, _, fz = rg.output().F_ref
+    assert math.degrees(math.atan2(fx, fz)) == pytest.approx(25.0)
+    # a limit above the position loop's is no limit (never widens the SPEC's projection)
+    assert ReferenceGenerator(M, KD, G, (), APFGains(reference_tilt_max_deg=60.0), limits=lim).limits is lim

@@ -150,6 +150,14 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "k_zeta": num(0.0, lo_open=True),
         "singular_floor": num(0.0, 1.0, lo_open=True, hi_open=True),
         "clearance_margin_m": num(0.0),
+        "rc_margin_m": num(0.0),  # m, tracking margin on r_c in the planar field
+        "top_guard_height_m": num(0.0),  # m over an obstacle's top the reference stops at (0: off)
+        "top_guard_margin_m": num(0.0),  # m beyond r_c where the top guard acts
+        "top_guard_brake_mps2": num(0.0, lo_open=True),  # the guard's braking deceleration
+        "v_down_max_mps": num(0.0, lo_open=True, allow_inf=True),  # reference descent limit
+        "v_xy_max_mps": num(0.0, lo_open=True, allow_inf=True),  # reference horizontal speed limit
+        "approach_brake_mps2": num(0.0, lo_open=True, allow_inf=True),  # closing-speed braking (inf: off)
+        "reference_tilt_max_deg": num(0.0, lo_open=True, allow_inf=True),  # reference tilt < position loop's
     },
     "reference": {
         "leash_m": num(0.0, lo_open=True),

@@ -499,6 +499,11 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--link-timeout", type=float, default=0.5,
                     help="direct mode: failsafe after this long without state (s, default 0.5): level hold at "
                     "hover lift for 2 s, then descent; left as soon as state returns")  # fmt: skip
+    rn.add_argument("--latency-budget", type=float, metavar="S",
+                    help="direct mode over a slow or jittery link, against `sim-bridge serve --speed F --playout`: "
+                    "stamp each command for the simulated time S after its state (≥ the worst delay there and "
+                    "back, e.g. 0.048) and compute it from the state predicted for then (see "
+                    "companion/predictor.py); default: answer each state at once")  # fmt: skip
     rn.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing on the vehicle link (a 0600 key file)")
     rn.add_argument("--quiet", action="store_true")
     rn.set_defaults(func=cmd_run)
@@ -586,6 +591,14 @@ def cmd_run(a: argparse.Namespace) -> int:
         print(f"companion: error: --link-timeout {a.link_timeout:g} s must be positive and below --state-timeout "
               f"{a.state_timeout:g} s", file=sys.stderr)  # fmt: skip
         return EXIT_USAGE
+    if a.latency_budget is not None and a.mode == "offboard":
+        print("companion: error: --latency-budget is for direct mode (an autopilot closes its own loops)",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_USAGE
+    if a.latency_budget is not None and not 0.0 <= a.latency_budget < min(0.5, a.link_timeout):
+        print(f"companion: error: --latency-budget {a.latency_budget:g} s must be at least 0 and below 0.5 s and "
+              f"--link-timeout {a.link_timeout:g} s", file=sys.stderr)  # fmt: skip
+        return EXIT_USAGE
     if a.mode == "offboard":
         return cmd_offboard(a, ms, key)
     if a.duration is not None:
@@ -595,7 +608,7 @@ def cmd_run(a: argparse.Namespace) -> int:
     try:
         res = run_direct(ms, a.variant, a.connect, tlog, gcs=a.gcs, state_timeout_s=a.state_timeout,
                          progress=None if a.quiet else _Progress(), failsafe=FailsafeConfig(a.link_timeout),
-                         signing_key=key)  # fmt: skip
+                         signing_key=key, latency_budget_s=a.latency_budget)  # fmt: skip
     except TimeoutError as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_USAGE

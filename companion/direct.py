@@ -6,6 +6,12 @@ cascade → HIL_ACTUATOR_CONTROLS out. ρ̂ and D̄̂ go to the GCS output as NA
 RHO1..4 (the wrench estimate), RHOSD1..4 (its σ), DBAR1..4 and one DEBUG_FLOAT_ARRAY
 RHO_HAT at 10 Hz, with a HEARTBEAT as an
 onboard controller and STATUSTEXT on events. Every packet both ways goes to the tlog.
+
+With a latency budget D (a real-time simulator behind a slow or jittery link, played out
+by `sim-bridge serve --playout`), each state produces the commands for the control slots
+up to its time + D, computed from predicted states and stamped with the simulated time
+they are to be applied at (companion.predictor); each datagram repeats the commands sent
+before that are not yet due, so a lost datagram costs nothing.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from companion.fault_monitor import FaultMonitor
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.mission.runner import log_row
+from companion.predictor import MAX_BUDGET_S, DelayCompensator
 from companion.tlog import TlogWriter
 from companion.wire import decode_commands, decode_state, encode_commands
 
@@ -33,6 +40,7 @@ HEARTBEAT_PERIOD_US = 1_000_000
 HELLO_PERIOD_S = 0.1  # the introduction to the simulator is repeated until state arrives
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _PAD12 = [0.0] * 12
+REPEAT_COMMANDS = 16  # with a latency budget: at most this many earlier commands ride along in a datagram
 
 
 @dataclass
@@ -45,6 +53,7 @@ class DirectResult:
     completed: bool = False
     failsafes: int = 0
     interrupted: bool = False
+    compensation: dict | None = None  # the delay compensator's counts, with a latency budget
 
 
 def sidecar_path(tlog_path: str | Path) -> Path:
@@ -75,15 +84,27 @@ def run_direct(
     progress=None,
     failsafe: FailsafeConfig | None = None,
     signing_key: bytes | None = None,
+    latency_budget_s: float | None = None,
 ) -> DirectResult:
-    """Fly `mission` (the controller side) against the simulator at `sim` until its duration."""
+    """Fly `mission` (the controller side) against the simulator at `sim` until its duration.
+    latency_budget_s: stamp commands that far ahead and predict through the delay (the
+    simulator must play them out; see companion.predictor); None: answer each state."""
     ms = mission.variant(variant)
     P, C = ms.vehicle, ms.controller
+    fs_cfg = failsafe or FailsafeConfig()
+    comp = None
+    if latency_budget_s is not None:
+        if not 0.0 <= latency_budget_s <= MAX_BUDGET_S or latency_budget_s >= fs_cfg.link_timeout_s:
+            raise ValueError(f"latency budget {latency_budget_s:g} s: between 0 and {MAX_BUDGET_S:g} s and "
+                             f"below the link timeout {fs_cfg.link_timeout_s:g} s")  # fmt: skip
+        # the simulator's control interval (whole physics steps, as sim-bridge makes it)
+        steps = max(1, int(round(ms.physics_rate_hz / C.ftc_rate_hz)))
+        comp = DelayCompensator(P, int(round(steps * 1e6 / ms.physics_rate_hz)), latency_budget_s, steps)
     tlog = TlogWriter(tlog_path) if tlog_path else None
     link = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, bind=("127.0.0.1", 0), peer=sim, tlog=tlog)
     # raw IMU and GPS are for an autopilot's estimator; direct mode records them unread
     link.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_GPS})
-    link.spin_s = 0.002
+    link.spin_s = 0.002 if comp is None else 0.0  # commands due later need no µs wake-ups
     link.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                                mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # fmt: skip
     link.allowed = {(1, 1)}  # state only from the simulator (sim-bridge is system 1, component 1)
@@ -111,16 +132,79 @@ def run_direct(
     end_us = int(round(ms.duration_s * 1e6))
     next_progress = 1_000_000
     shown = 0
-    fs_cfg = failsafe or FailsafeConfig()
     next_hello = perf() + HELLO_PERIOD_S
     last_cmd = None
     last_state_wall = perf()
     failsafe_since: float | None = None
+    fs_base = 0
     next_resend = 0.0
     last_us = 0
     lift = P.m * P.g  # the last hover lift Σ ρ̂_i f_i, for the failsafe
     rho_last = [1.0, 1.0, 1.0, 1.0]
     nonfinite = 0
+    last_batch: list = []  # with a latency budget: the last datagram of commands
+    recent: list = []  # … and the last commands sent (those not yet due ride along in the next)
+    sent: list = []
+
+    def book(st, step, target, f_cmd, tick_s: float, us: int) -> None:
+        """After a controller tick: the log row, events, the 10 Hz estimate and heartbeat."""
+        nonlocal trapped_prev, next_pub, next_hb
+        res.rows.append(log_row(st.t, None, step, target, ms.faults.rho(st.t), f_cmd, _ZERO4, False, tick_s))
+        if step.ref.trapped != trapped_prev:
+            text = "trap detected: climbing over" if step.ref.trapped else "trap left"
+            res.events.append((st.t, "trap detected" if step.ref.trapped else "trap left"))
+            if out is not None:
+                out.send(_statustext(mavlink.MAV_SEVERITY_WARNING if step.ref.trapped else 6, text))
+            trapped_prev = step.ref.trapped
+        for kind, _, text in monitor.update(st.t, step.wrench.rho, step.wrench.sd):
+            res.events.append((st.t, text))
+            if out is not None:
+                sev = mavlink.MAV_SEVERITY_WARNING if kind == "fault" else mavlink.MAV_SEVERITY_NOTICE
+                out.send(_statustext(sev, text))
+        if out is not None and us >= next_pub:
+            next_pub += PUBLISH_PERIOD_US
+            boot_ms = us // 1000
+            # the published estimate is the wrench estimator's, with its confidence; one
+            # datagram for the lot (a GCS reads several messages per datagram)
+            nvf = mavlink.MAVLink_named_value_float_message
+            pub = [nvf(boot_ms, f"RHO{i + 1}".encode(), v) for i, v in enumerate(step.wrench.rho)]
+            pub += [nvf(boot_ms, f"RHOSD{i + 1}".encode(), v) for i, v in enumerate(step.wrench.sd)]
+            pub += [nvf(boot_ms, f"DBAR{i + 1}".encode(), v) for i, v in enumerate(step.ftc.dbar_hat)]
+            # RHO_HAT: the estimate (4), its σ (4), D̄̂ (4), the ρ̂ the FTC uses (4)
+            data = [*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat, *step.ftc.rho_hat]
+            pub.append(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 16)))
+            out.send(*pub)
+        if out is not None and us >= next_hb:
+            next_hb += HEARTBEAT_PERIOD_US
+            out.send(heartbeat)
+
+    def guarded(step) -> list[float]:
+        """The thrusts to send: NaN or inf never reaches the motors (the failsafe thrust
+        goes instead); a finite command updates the failsafe's hover lift."""
+        nonlocal nonfinite, lift, rho_last
+        f_out = step.f
+        f0, f1, f2, f3 = f_out
+        if not (-1e9 < f0 < 1e9 and -1e9 < f1 < 1e9 and -1e9 < f2 < 1e9 and -1e9 < f3 < 1e9):
+            nonfinite += 1
+            return failsafe_thrusts(lift, rho_last, P.f_max, 0.0, fs_cfg)
+        rho_last = r0, r1, r2, r3 = step.ftc.rho_hat
+        lift = r0 * f0 + r1 * f1 + r2 * f2 + r3 * f3
+        return f_out
+
+    def control(st, slot_us: int) -> list[float]:
+        """Latency budget: one controller tick for the slot at slot_us, from the state
+        predicted for then; the command joins the datagram being built."""
+        target = ms.target.at(st.t)
+        t0 = perf()
+        step = ctrl.update(st, target)
+        tick_s = perf() - t0
+        u = encode_commands(guarded(step), P)
+        if slot_us < end_us:
+            sent.append(mavlink.MAVLink_hil_actuator_controls_message(slot_us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
+        f_cmd = decode_commands(u, P)
+        book(st, step, target, f_cmd, tick_s, slot_us)
+        return f_cmd
+
     try:
         while True:
             now = perf()
@@ -139,7 +223,9 @@ def run_direct(
                 got = True
                 last_state_wall = perf()
                 if res.rows and fields.time_usec == last_us:  # a repeated batch: our answer was lost
-                    if last_cmd is not None:
+                    if comp is not None and last_batch:
+                        link.send(*last_batch)
+                    elif last_cmd is not None:
                         link.send(last_cmd)
                     continue
                 if failsafe_since is not None:
@@ -149,54 +235,34 @@ def run_direct(
                         out.send(_statustext(mavlink.MAV_SEVERITY_NOTICE, text))
                     failsafe_since = None
                 st = decode_state(fields)
+                if comp is not None:
+                    us = last_us = fields.time_usec
+                    sent.clear()
+                    comp.compensate(st, us, control)
+                    if sent:
+                        # the earlier commands not yet due ride along: one lost datagram costs nothing
+                        last_batch = [m for m in recent if m.time_usec > us] + sent
+                        link.send(*last_batch)
+                        recent = (recent + sent)[-REPEAT_COMMANDS:]
+                    if progress is not None and us >= next_progress:
+                        next_progress += 1_000_000
+                        progress(st.t, ms.duration_s, res.events[shown:])
+                        shown = len(res.events)
+                    if us >= end_us:
+                        res.completed = True
+                        return res
+                    continue
                 target = ms.target.at(st.t)
                 t0 = perf()
                 step = ctrl.update(st, target)
                 tick_s = perf() - t0
-                f_out = step.f
-                f0, f1, f2, f3 = f_out
-                if not (-1e9 < f0 < 1e9 and -1e9 < f1 < 1e9 and -1e9 < f2 < 1e9 and -1e9 < f3 < 1e9):
-                    nonfinite += 1  # NaN or inf never reaches the motors
-                    f_out = failsafe_thrusts(lift, rho_last, P.f_max, 0.0, fs_cfg)
-                else:
-                    rho_last = r0, r1, r2, r3 = step.ftc.rho_hat
-                    lift = r0 * f0 + r1 * f1 + r2 * f2 + r3 * f3
-                u = encode_commands(f_out, P)
+                u = encode_commands(guarded(step), P)
                 us = last_us = fields.time_usec
                 if us < end_us:
                     last_cmd = mavlink.MAVLink_hil_actuator_controls_message(us, u + _PAD12, MODE_ARMED,
                                                                              FLAG_LOCKSTEP)  # fmt: skip
                     link.send(last_cmd)
-                f_cmd = decode_commands(u, P)
-                res.rows.append(log_row(st.t, None, step, target, ms.faults.rho(st.t), f_cmd, _ZERO4, False,
-                                        tick_s))  # fmt: skip
-                if step.ref.trapped != trapped_prev:
-                    text = "trap detected: climbing over" if step.ref.trapped else "trap left"
-                    res.events.append((st.t, "trap detected" if step.ref.trapped else "trap left"))
-                    if out is not None:
-                        out.send(_statustext(mavlink.MAV_SEVERITY_WARNING if step.ref.trapped else 6, text))
-                    trapped_prev = step.ref.trapped
-                for kind, _, text in monitor.update(st.t, step.wrench.rho, step.wrench.sd):
-                    res.events.append((st.t, text))
-                    if out is not None:
-                        sev = mavlink.MAV_SEVERITY_WARNING if kind == "fault" else mavlink.MAV_SEVERITY_NOTICE
-                        out.send(_statustext(sev, text))
-                if out is not None and us >= next_pub:
-                    next_pub += PUBLISH_PERIOD_US
-                    boot_ms = us // 1000
-                    # the published estimate is the wrench estimator's, with its confidence; one
-                    # datagram for the lot (a GCS reads several messages per datagram)
-                    nvf = mavlink.MAVLink_named_value_float_message
-                    pub = [nvf(boot_ms, f"RHO{i + 1}".encode(), v) for i, v in enumerate(step.wrench.rho)]
-                    pub += [nvf(boot_ms, f"RHOSD{i + 1}".encode(), v) for i, v in enumerate(step.wrench.sd)]
-                    pub += [nvf(boot_ms, f"DBAR{i + 1}".encode(), v) for i, v in enumerate(step.ftc.dbar_hat)]
-                    # RHO_HAT: the estimate (4), its σ (4), D̄̂ (4), the ρ̂ the FTC uses (4)
-                    data = [*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat, *step.ftc.rho_hat]
-                    pub.append(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 16)))
-                    out.send(*pub)
-                if out is not None and us >= next_hb:
-                    next_hb += HEARTBEAT_PERIOD_US
-                    out.send(heartbeat)
+                book(st, step, target, decode_commands(u, P), tick_s, us)
                 if progress is not None and us >= next_progress:
                     next_progress += 1_000_000
                     progress(st.t, ms.duration_s, res.events[shown:])
@@ -220,16 +286,24 @@ def run_direct(
             if lost > fs_cfg.link_timeout_s:
                 if failsafe_since is None:
                     failsafe_since = now
+                    if comp is not None:  # failsafe commands go after the whole schedule
+                        fs_base = (comp.stamps[-1] if comp.stamps else last_us) + comp.interval_us
                     text = f"failsafe: no state for {fs_cfg.link_timeout_s:g} s, holding level, then descending"
                     res.events.append((last_us * 1e-6, text))
                     res.failsafes += 1
                     if out is not None:
                         out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, text))
                 if now >= next_resend and last_us < end_us:
-                    # stamped with the last state's time: a lockstep simulator still waits for it
+                    # stamped with the last state's time: a lockstep simulator still waits for it;
+                    # with a latency budget, after the whole schedule (due at once, and newer)
                     f_fs = failsafe_thrusts(lift, rho_last, P.f_max, now - failsafe_since, fs_cfg)
+                    u_fs = encode_commands(f_fs, P)
+                    stamp = last_us
+                    if comp is not None:
+                        stamp = fs_base + int((now - failsafe_since) * 1e6)
+                        comp.record(stamp, decode_commands(u_fs, P))
                     link.send(mavlink.MAVLink_hil_actuator_controls_message(
-                        last_us, encode_commands(f_fs, P) + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
+                        stamp, u_fs + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
                     next_resend = now + fs_cfg.resend_s
     except KeyboardInterrupt:  # SIGINT, or SIGTERM through companion.signals: keep what was flown
         res.interrupted = True
@@ -246,6 +320,9 @@ def run_direct(
         if nonfinite:
             link.stats.rejected_by["controller output not finite (failsafe thrust sent)"] = nonfinite
         res.link = link.stats.as_dict()
+        if comp is not None:
+            res.compensation = {"latency_budget_s": comp.budget_us * 1e-6, **comp.stats.as_dict()}
+            res.link["compensation"] = res.compensation
         link.close()
         if out is not None:
             out.sock.close()

@@ -59,6 +59,10 @@ def cmd_serve(a: argparse.Namespace) -> int:
     if a.speed is not None and not (a.speed > 0.0 and math.isfinite(a.speed)):
         print(f"sim-bridge: error: --speed {a.speed:g}: a positive factor", file=sys.stderr)
         return 2
+    if a.playout and a.speed is None:
+        print("sim-bridge: error: --playout holds commands to their stamped time in real-time mode; add --speed",
+              file=sys.stderr)  # fmt: skip
+        return 2
     if a.peer_timeout <= 0.0:
         print(f"sim-bridge: error: --peer-timeout {a.peer_timeout:g}: a positive number of seconds", file=sys.stderr)
         return 2
@@ -74,7 +78,7 @@ def cmd_serve(a: argparse.Namespace) -> int:
     port = 4560 + a.instance if a.tcp else a.port
     try:
         srv = LockstepServer(ms, port, host=a.host, peer_timeout_s=a.peer_timeout, gcs=a.gcs, tcp=a.tcp,
-                             speed=a.speed, allow=a.allow, signing_key=key)  # fmt: skip
+                             speed=a.speed, allow=a.allow, signing_key=key, playout=a.playout)  # fmt: skip
     except OSError as e:
         print(f"sim-bridge: error: {'tcp' if a.tcp else 'udp'} {a.host}:{port}: {e.strerror}", file=sys.stderr)
         return 2
@@ -112,6 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     sv.add_argument("--speed", type=float, metavar="FACTOR",
                     help="real-time mode at FACTOR × wall clock (no lockstep: late commands are missed deadlines, "
                     "the last ones are kept)")  # fmt: skip
+    sv.add_argument("--playout", action="store_true",
+                    help="real-time mode: a command's time_usec is the simulated time to apply it at; hold each "
+                    "until then and apply the newest one due (a jitter buffer, for a companion run with "
+                    "--latency-budget; without it time_usec is the time of the state answered, as PX4 "
+                    "sends)")  # fmt: skip
     sv.add_argument("--truth-log", metavar="PATH", help="write the truth log (.npz) when the mission ends")
     sv.add_argument("--seed", type=int, help="override the mission's noise seed")
     sv.add_argument("--duration", type=float, help="override the mission's duration (s)")

@@ -32,10 +32,12 @@ class UdpProxy:
     def __init__(self, target: tuple[str, int], listen: tuple[str, int] = ("127.0.0.1", 0), loss: float = 0.0,
                  jitter_s: tuple[float, float] = (0.0, 0.0), seed: int = 1,
                  outage_after: int | None = None, outage_s: float = 0.0,
-                 start_outage_s: float = 0.0) -> None:  # fmt: skip
+                 start_outage_s: float = 0.0, outage_directions: tuple[str, ...] = (TO_SERVER, TO_CLIENT),
+                 ) -> None:  # fmt: skip
         """outage_after: after this many datagrams forwarded to the client, drop everything
         both ways for outage_s (a deterministic trigger for a mid-mission link loss);
-        start_outage_s: drop everything for this long from the start."""
+        start_outage_s: drop everything for this long from the start; outage_directions:
+        which ways an outage drops (both by default)."""
         if not 0.0 <= loss < 1.0:
             raise ValueError(f"loss {loss:g}: a fraction in [0, 1)")
         if jitter_s[0] < 0 or jitter_s[1] < jitter_s[0]:
@@ -51,6 +53,9 @@ class UdpProxy:
         self.outage_after, self.outage_s = outage_after, outage_s
         self.outage_until = 0.0
         self.start_outage_s = start_outage_s
+        if not set(outage_directions) <= {TO_SERVER, TO_CLIENT}:
+            raise ValueError(f"outage directions {outage_directions}: {TO_SERVER} and/or {TO_CLIENT}")
+        self.outage_directions = frozenset(outage_directions)
         self.stats = ProxyStats()
         self.tap = None  # tap(direction, datagram) after each forward: lets a test act on what passes
         self._queue: list[tuple[float, int, str, bytes]] = []
@@ -76,7 +81,8 @@ class UdpProxy:
 
     def _schedule(self, direction: str, data: bytes, now: float) -> None:
         st = self.stats
-        if now < self.outage_until or (self.loss > 0.0 and self.rng.random() < self.loss):
+        out = now < self.outage_until and direction in self.outage_directions
+        if out or (self.loss > 0.0 and self.rng.random() < self.loss):
             st.dropped[direction] += 1
             return
         delay = self.rng.uniform(*self.jitter) if self.jitter[1] > 0.0 else 0.0

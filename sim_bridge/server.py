@@ -5,12 +5,20 @@ Per interval it sends HIL_SENSOR, HIL_GPS (10 Hz), LOCAL_POSITION_NED and
 ATTITUDE_QUATERNION (the measured state, float32) and finally HIL_STATE_QUATERNION
 (truth), which closes the batch. Motors are driven while HIL_ACTUATOR_CONTROLS has the
 armed bit (mode & 128). At the end it writes the truth log the mission runner scores.
+
+Real-time mode (`speed`) paces the intervals by the wall clock and keeps the last
+commands when none came in time. With `playout` on, a command's time_usec is the
+simulated time it is to be applied at (a companion with a latency budget stamps it
+ahead): it is held until then, and each interval applies the newest command that is due
+(a playout buffer, so a jittery link gives a fixed delay). Off, time_usec is the time of
+the state answered, as PX4 sends it.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,10 +35,87 @@ MODE_ARMED = 128  # HIL_ACTUATOR_CONTROLS.mode: MAV_MODE_FLAG_SAFETY_ARMED
 FLAG_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS.flags bit 0
 GPS_PERIOD_US = 100_000  # 10 Hz
 RESEND_S = 0.2  # lockstep: repeat an unanswered batch this often (a healthy loopback answers in µs)
+PLAYOUT_MAX_AHEAD_US = 1_000_000  # playout: a command stamped further ahead is not one of a sane peer
+FINAL_REPEATS = 4  # real time: the last batch goes out this many more times (nothing answers it)
+FINAL_REPEAT_S = 0.01
 
 
 class PeerTimeout(Exception):
     pass
+
+
+@dataclass
+class PlayoutStats:
+    """What the playout buffer did with the commands that reached it."""
+
+    buffered: int = 0  # commands accepted into the buffer
+    applied: int = 0  # commands applied (each from its own interval on, until a newer one)
+    late: int = 0  # applied after their stamped time (they came after it)
+    superseded: int = 0  # due, but a newer due one was applied instead
+    duplicates: int = 0  # a stamp already buffered, applied or superseded (a repeated send)
+    stale: int = 0  # older than the command in force, and new: rejected
+    held: int = 0  # intervals with no command stamped for them: the one in force was kept
+
+    def as_dict(self) -> dict:
+        return {"buffered": self.buffered, "applied": self.applied, "late": self.late,
+                "superseded": self.superseded, "duplicates": self.duplicates, "stale": self.stale,
+                "held": self.held}  # fmt: skip
+
+
+class PlayoutBuffer:
+    """Commands held until the simulated time they are stamped for (pure). The rule: each
+    interval applies the newest command due by its start; a command older than the one
+    in force is stale, whenever it arrives."""
+
+    def __init__(self, max_ahead_us: int = PLAYOUT_MAX_AHEAD_US, remember: int = 256) -> None:
+        self.max_ahead_us = max_ahead_us
+        self.pending: dict[int, object] = {}  # stamp → message, not yet due
+        self.current = None  # the command in force
+        self.current_usec = -1
+        self.stats = PlayoutStats()
+        # stamps already taken out of the buffer: a repeat of one is a duplicate, not stale
+        self._done: deque[int] = deque(maxlen=remember)
+        self._done_set: set[int] = set()
+
+    def offer(self, msg, now_usec: int) -> str | None:
+        """A checked command arrives while the simulator is at now_usec: None if kept
+        (or a harmless duplicate), else why it was refused."""
+        us = msg.time_usec
+        st = self.stats
+        if us == self.current_usec or us in self.pending or us in self._done_set:
+            st.duplicates += 1
+            return None
+        if us < self.current_usec:
+            st.stale += 1
+            return "stale"
+        if us > now_usec + self.max_ahead_us:
+            return "ahead"
+        self.pending[us] = msg
+        st.buffered += 1
+        return None
+
+    def due(self, now_usec: int):
+        """The command for the interval starting at now_usec (None before the first)."""
+        st = self.stats
+        ready = [us for us in self.pending if us <= now_usec]
+        if ready:
+            newest = max(ready)
+            st.superseded += len(ready) - 1
+            done, seen = self._done, self._done_set
+            for us in sorted(ready):
+                msg = self.pending.pop(us)
+                if len(done) == done.maxlen:
+                    seen.discard(done[0])
+                done.append(us)
+                seen.add(us)
+                if us == newest:
+                    self.current, self.current_usec = msg, us
+            st.applied += 1
+            if newest < now_usec:
+                st.late += 1
+        if self.current_usec != now_usec:
+            st.held += 1
+        return self.current
 
 
 @dataclass
@@ -59,7 +144,7 @@ class LockstepServer:
                  peer_timeout_s: float = 10.0, step_timeout_s: float = 5.0, log=None,
                  gcs: tuple[str, int] | None = None, tcp: bool = False,
                  speed: float | None = None, allow: list[tuple[int, int]] | None = None,
-                 signing_key: bytes | None = None) -> None:  # fmt: skip
+                 signing_key: bytes | None = None, playout: bool = False) -> None:  # fmt: skip
         self.mission = mission
         self.engine = SimEngine.for_rate(mission, control_rate_hz or mission.controller.ftc_rate_hz)
         self.link = TcpServerEndpoint(1, 1, bind=(host, port)) if tcp else UdpEndpoint(1, 1, bind=(host, port))
@@ -79,6 +164,11 @@ class LockstepServer:
         self.face = VehicleFace(gcs) if gcs else None
         self.armed = False
         self.speed = speed  # None: lockstep; else real time × speed, last commands kept
+        if playout and speed is None:
+            raise ValueError("playout needs real-time mode (a speed)")
+        self.playout = PlayoutBuffer() if playout else None
+        if playout and not tcp:
+            self.link.spin_s = 0.0  # commands come well ahead of their time: no need to poll
         self.deadline_misses = 0
         self.miss_times: list[float] = []
         self._last_controls = None
@@ -114,20 +204,36 @@ class LockstepServer:
         self.truth.t.append(tr.t)
         self.truth.x.append(list(tr.p + tr.v + tr.q + tr.omega))
 
-    def _usable(self, msg) -> bool:
-        """An actuator message that may drive the motors: finite controls in range, not
-        older than the last one used. Anything else is counted and ignored."""
+    def _checked(self, msg) -> bool:
+        """An actuator message with finite controls in range (anything else is counted)."""
         if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
             return False
-        stats = self.link.stats
         try:
             c0, c1, c2, c3 = msg.controls[:4]
             ok = -0.01 <= c0 <= 1.01 and -0.01 <= c1 <= 1.01 and -0.01 <= c2 <= 1.01 and -0.01 <= c3 <= 1.01
         except (TypeError, AttributeError, ValueError):
             ok = False
         if not ok:
-            stats.reject("actuator controls not finite or outside [0, 1]")
+            self.link.stats.reject("actuator controls not finite or outside [0, 1]")
+        return ok
+
+    def _offer(self, msg) -> bool:
+        """Playout: a checked command into the buffer; True if it was kept."""
+        if not self._checked(msg):
             return False
+        why = self.playout.offer(msg, self.engine.time_usec)
+        if why == "stale":
+            self.link.stats.rx_stale += 1
+        elif why == "ahead":
+            self.link.stats.reject("actuator time too far ahead of the simulator")
+        return why is None
+
+    def _usable(self, msg) -> bool:
+        """An actuator message that may drive the motors: finite controls in range, not
+        older than the last one used. Anything else is counted and ignored."""
+        if not self._checked(msg):
+            return False
+        stats = self.link.stats
         if msg.time_usec < self._last_usec:
             stats.rx_stale += 1
             return False
@@ -155,9 +261,15 @@ class LockstepServer:
                 self.link.send(*self._batch)
                 self.resends += 1
                 resend = now + RESEND_S
+            got = None
             for msg in self.link.recv(min(left, max(resend - now, 0.001))):
-                if self._usable(msg):
+                if self.playout is not None:
+                    if self._offer(msg):
+                        got = True  # the rest of the datagram may hold more of the schedule
+                elif self._usable(msg):
                     return msg
+            if got:
+                return self.playout.due(self.engine.time_usec)
 
     def _controls_by_deadline(self, t0: float, k: int):
         """Real-time mode: collect actuator messages until this interval's wall-clock end;
@@ -176,6 +288,31 @@ class LockstepServer:
             self.deadline_misses += 1
             self.miss_times.append(self.engine.t)
         return self._last_controls
+
+    def _playout_by_deadline(self, t0: float, k: int):
+        """Real time with playout: buffer what arrives until this interval's wall-clock end,
+        then apply the newest command due by the interval's start; an interval with no
+        command stamped for it is a missed deadline (the one in force is kept)."""
+        due = t0 + (k + 1) * self.engine.interval_us * 1e-6 / self.speed
+        late = 0
+        while True:
+            left = due - time.perf_counter()
+            # behind the wall clock (this process was held up): still take what has come,
+            # without waiting (a bounded number), or the intervals caught up on would all
+            # miss their commands
+            if left <= 0:
+                late += 1
+            msgs = self.link.recv(left if left > 0 else 0.0)
+            if left <= 0 and (not msgs or late > 64):
+                break
+            for msg in msgs:
+                self._offer(msg)
+        now = self.engine.time_usec
+        msg = self.playout.due(now)
+        if msg is None or self.playout.current_usec != now:
+            self.deadline_misses += 1
+            self.miss_times.append(self.engine.t)
+        return msg
 
     def run(self, truth_log: str | Path | None = None) -> dict:
         """Serve one mission in lockstep; returns a summary."""
@@ -201,6 +338,11 @@ class LockstepServer:
             self._send_batch()
             self._loop(n_ticks)
             completed = True
+            if self.speed is not None:
+                # nothing answers the last batch, so nothing would notice it lost: repeat it
+                for _ in range(FINAL_REPEATS):
+                    time.sleep(FINAL_REPEAT_S)
+                    self.link.send(*self._batch)
         except KeyboardInterrupt:
             pass  # stopped by a signal: the truth so far is still written
         wall = time.perf_counter() - self._t0
@@ -212,6 +354,8 @@ class LockstepServer:
                    "deadline_misses": self.deadline_misses, "intervals": max(n - 1, 0),
                    "deadline_miss_times_s": self.miss_times[:100], "completed": completed,
                    "batches_resent": self.resends}  # fmt: skip
+        if self.playout is not None:
+            summary["playout"] = self.playout.stats.as_dict()
         if truth_log is not None:
             self.truth.save(truth_log, eng, summary)
         self._close()
@@ -229,6 +373,8 @@ class LockstepServer:
                 msg = self._await_controls()
                 if k == 0:
                     self._t0 = time.perf_counter() - eng.interval_us * 1e-6 / (self.speed or 1.0)
+            elif self.playout is not None:
+                msg = self._playout_by_deadline(self._t0, k)
             else:
                 msg = self._controls_by_deadline(self._t0, k)
             if msg is None:  # real time, nothing yet: hold the motors off

@@ -29,7 +29,8 @@ class LinkRunError(Exception):
 @contextmanager
 def sim_bridge_process(mission: Mission, truth_path: str | Path | None = None, timeout_s: float = 600.0,
                        gcs: tuple[str, int] | None = None, peer_timeout_s: float = 10.0,
-                       speed: float | None = None, signing_key: str | None = None):  # fmt: skip
+                       speed: float | None = None, signing_key: str | None = None,
+                       playout: bool = False):  # fmt: skip
     """`sim-bridge serve` for this mission on a free loopback port; yields (process, port)
     and makes sure it is gone afterwards."""
     cmd = [sys.executable, "-m", "sim_bridge.cli", "serve", mission.source, "--port", "0",
@@ -42,6 +43,8 @@ def sim_bridge_process(mission: Mission, truth_path: str | Path | None = None, t
         cmd += ["--speed", repr(speed)]
     if signing_key is not None:
         cmd += ["--signing-key", str(signing_key)]
+    if playout:
+        cmd += ["--playout"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline() if proc.stdout else ""
@@ -76,10 +79,13 @@ def stop(proc: subprocess.Popen, grace_s: float = 1.5) -> int:
 def run_mission_udp(mission: Mission, variant: str = "improved", tlog_path: str | None = None,
                     timeout_s: float = 600.0, progress=None, speed: float | None = None,
                     signing_key: str | None = None, proxy: dict | None = None, during=None,
-                    failsafe=None) -> RunResult:  # fmt: skip
+                    failsafe=None, latency_budget_s: float | None = None) -> RunResult:  # fmt: skip
     """signing_key: a key file; both ends sign and check every packet. proxy: UdpProxy
     arguments (loss, jitter, outage) to put a bad link between the two; during(proxy) is
-    called in a thread while the mission flies (to inject traffic)."""
+    called in a thread while the mission flies (to inject traffic). latency_budget_s:
+    delay compensation (companion.predictor) in real time, with sim-bridge's playout."""
+    if latency_budget_s is not None and speed is None:
+        raise ValueError("a latency budget needs real-time mode (a speed)")
     key = None
     if signing_key is not None:
         from companion.link import load_signing_key
@@ -88,12 +94,14 @@ def run_mission_udp(mission: Mission, variant: str = "improved", tlog_path: str 
     with tempfile.TemporaryDirectory(prefix="apf-ftc-") as tmp:
         truth_path = Path(tmp) / "truth.npz"
         t0 = time.perf_counter()
-        with sim_bridge_process(mission, truth_path, timeout_s, speed=speed, signing_key=signing_key) as (proc, port):
+        with sim_bridge_process(mission, truth_path, timeout_s, speed=speed, signing_key=signing_key,
+                                playout=latency_budget_s is not None) as (proc, port):  # fmt: skip
+            direct = {"progress": progress, "signing_key": key, "failsafe": failsafe,
+                      "latency_budget_s": latency_budget_s}  # fmt: skip
             if proxy is None:
-                res = run_direct(mission, variant, ("127.0.0.1", port), tlog_path, progress=progress,
-                                 signing_key=key, failsafe=failsafe)  # fmt: skip
+                res = run_direct(mission, variant, ("127.0.0.1", port), tlog_path, **direct)
             else:
-                res = _through_proxy(mission, variant, port, tlog_path, progress, key, proxy, during, failsafe)
+                res = _through_proxy(mission, variant, port, tlog_path, proxy, during, direct)
             if res.interrupted:
                 stop(proc)
             rc = proc.wait(timeout=timeout_s)
@@ -110,7 +118,7 @@ def run_mission_udp(mission: Mission, variant: str = "improved", tlog_path: str 
     return r
 
 
-def _through_proxy(mission, variant, port, tlog_path, progress, key, proxy, during, failsafe):
+def _through_proxy(mission, variant, port, tlog_path, proxy, during, direct):
     import threading
 
     from sim_bridge.netem import UdpProxy
@@ -119,8 +127,7 @@ def _through_proxy(mission, variant, port, tlog_path, progress, key, proxy, duri
         th = threading.Thread(target=during, args=(px,), daemon=True) if during else None
         if th:
             th.start()
-        res = run_direct(mission, variant, ("127.0.0.1", px.port), tlog_path, progress=progress, signing_key=key,
-                         failsafe=failsafe)  # fmt: skip
+        res = run_direct(mission, variant, ("127.0.0.1", px.port), tlog_path, **direct)
         if th:
             th.join(timeout=30)
         res.link["proxy"] = {"forwarded": px.stats.forwarded, "dropped": px.stats.dropped,
@@ -129,14 +136,21 @@ def _through_proxy(mission, variant, port, tlog_path, progress, key, proxy, duri
 
 
 def merge(ms: Mission, variant: str, res, truth: dict, wall: float) -> RunResult:
-    data = np.array(res.rows, dtype=float)
-    n = min(len(data), len(truth["t"]))
-    data, x = data[:n], truth["x"][:n]
-    data[:, SLICES["p"]] = x[:, 0:3]
-    data[:, SLICES["v"]] = x[:, 3:6]
-    data[:, SLICES["euler"]] = [quat_to_euler(tuple(q)) for q in x[:, 6:10].tolist()]
-    data[:, SLICES["f_act"]] = truth["f_act"][:n]
-    data[:, SLICES["plant_saturated"]] = truth["plant_saturated"][:n, None]
+    data = np.array(res.rows, dtype=float) if res.rows else np.zeros((0, SLICES["tick_s"].stop))
+    # each companion row joins the simulator's row of the same time (a lost state has no row;
+    # a delay-compensated row is the slot it commands)
+    tt = np.rint(np.asarray(truth["t"]) * 1e6).astype(np.int64)
+    rt = np.rint(data[:, 0] * 1e6).astype(np.int64)
+    idx = np.minimum(np.searchsorted(tt, rt), max(len(tt) - 1, 0))
+    keep = (tt[idx] == rt) if len(tt) else np.zeros(len(rt), bool)
+    data, idx = data[keep], idx[keep]
+    x = truth["x"][idx]
+    if len(data):
+        data[:, SLICES["p"]] = x[:, 0:3]
+        data[:, SLICES["v"]] = x[:, 3:6]
+        data[:, SLICES["euler"]] = [quat_to_euler(tuple(q)) for q in x[:, 6:10].tolist()]
+        data[:, SLICES["f_act"]] = truth["f_act"][idx]
+        data[:, SLICES["plant_saturated"]] = truth["plant_saturated"][idx, None]
     meta = json.loads(str(truth["meta"]))
     collisions = [Collision(c["t"], c["obstacle"], tuple(c["position"])) for c in meta["collisions"]]
     events = list(res.events) + [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in collisions]

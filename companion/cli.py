@@ -608,14 +608,14 @@ def cmd_run(a: argparse.Namespace) -> int:
     try:
         res = run_direct(ms, a.variant, a.connect, tlog, gcs=a.gcs, state_timeout_s=a.state_timeout,
                          progress=None if a.quiet else _Progress(), failsafe=FailsafeConfig(a.link_timeout),
-                         signing_key=key, latency_budget_s=a.latency_budget)  # fmt: skip
+                         signing_key=key, latency_budget_s=a.latency_budget, keep_rows=False)  # fmt: skip
     except TimeoutError as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     if not a.quiet and sys.stderr.isatty():
         print(file=sys.stderr)
     how = "completed" if res.completed else "stopped by a signal" if res.interrupted else "stopped"
-    print(f"companion: {how} after {len(res.rows)} ticks in {res.wall_time_s:.2f} s, {res.failsafes} failsafe(s); "
+    print(f"companion: {how} after {res.ticks} ticks in {res.wall_time_s:.2f} s, {res.failsafes} failsafe(s); "
           f"link {res.link}")  # fmt: skip
     return signals.exit_code() if res.interrupted else EXIT_OK
 

@@ -45,7 +45,8 @@ REPEAT_COMMANDS = 16  # with a latency budget: at most this many earlier command
 
 @dataclass
 class DirectResult:
-    rows: list[tuple] = field(default_factory=list)
+    rows: list[tuple] = field(default_factory=list)  # one per tick, when run_direct keeps them
+    ticks: int = 0
     events: list[tuple[float, str]] = field(default_factory=list)
     reanchors: int = 0
     wall_time_s: float = 0.0
@@ -85,8 +86,11 @@ def run_direct(
     failsafe: FailsafeConfig | None = None,
     signing_key: bytes | None = None,
     latency_budget_s: float | None = None,
+    keep_rows: bool = True,
 ) -> DirectResult:
     """Fly `mission` (the controller side) against the simulator at `sim` until its duration.
+    keep_rows: keep the per-tick log in memory (for metrics after the flight); a companion
+    flying for real keeps only the tlog, so its memory does not grow with the flight.
     latency_budget_s: stamp commands that far ahead and predict through the delay (the
     simulator must play them out; see companion.predictor); None: answer each state."""
     ms = mission.variant(variant)
@@ -149,7 +153,9 @@ def run_direct(
     def book(st, step, target, f_cmd, tick_s: float, us: int) -> None:
         """After a controller tick: the log row, events, the 10 Hz estimate and heartbeat."""
         nonlocal trapped_prev, next_pub, next_hb
-        res.rows.append(log_row(st.t, None, step, target, ms.faults.rho(st.t), f_cmd, _ZERO4, False, tick_s))
+        res.ticks += 1
+        if keep_rows:
+            res.rows.append(log_row(st.t, None, step, target, ms.faults.rho(st.t), f_cmd, _ZERO4, False, tick_s))
         if step.ref.trapped != trapped_prev:
             text = "trap detected: climbing over" if step.ref.trapped else "trap left"
             res.events.append((st.t, "trap detected" if step.ref.trapped else "trap left"))
@@ -208,7 +214,7 @@ def run_direct(
     try:
         while True:
             now = perf()
-            if not res.rows:
+            if not res.ticks:
                 wait = next_hello - now
             elif failsafe_since is None:
                 wait = last_state_wall + fs_cfg.link_timeout_s - now
@@ -222,7 +228,7 @@ def run_direct(
                     continue
                 got = True
                 last_state_wall = perf()
-                if res.rows and fields.time_usec == last_us:  # a repeated batch: our answer was lost
+                if res.ticks and fields.time_usec == last_us:  # a repeated batch: our answer was lost
                     if comp is not None and last_batch:
                         link.send(*last_batch)
                     elif last_cmd is not None:
@@ -278,7 +284,7 @@ def run_direct(
                 if out is not None:
                     out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
                 raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
-            if not res.rows:  # no state yet: the hello may have been lost, say it again
+            if not res.ticks:  # no state yet: the hello may have been lost, say it again
                 if now >= next_hello:
                     link.send(heartbeat)
                     next_hello = now + HELLO_PERIOD_S

@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import json
 import time
+from array import array
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -118,15 +119,40 @@ class PlayoutBuffer:
         return self.current
 
 
-@dataclass
 class TruthLog:
-    """What the simulator saw, per interval: the truth at the start of the interval."""
+    """What the simulator saw, per interval: the truth at the start of the interval, the
+    thrusts applied over it, ρ and saturation. Flat float arrays (8 bytes a value, not a
+    boxed float in a list) and kept only when a truth log is to be written, so a long
+    flight does not grow sim-bridge's memory; the interval count is kept either way."""
 
-    t: list[float] = field(default_factory=list)
-    x: list[list[float]] = field(default_factory=list)
-    f_act: list[list[float]] = field(default_factory=list)
-    rho: list[tuple] = field(default_factory=list)
-    plant_saturated: list[bool] = field(default_factory=list)
+    def __init__(self, keep: bool = True) -> None:
+        self.keep = keep
+        self.n_states = 0
+        self.n_steps = 0
+        self.t, self.x = array("d"), array("d")  # x: 13 per interval (p, v, q, ω)
+        self.f_act, self.rho, self.plant_saturated = array("d"), array("d"), array("d")
+
+    def state(self, t: float, x: tuple[float, ...]) -> None:
+        self.n_states += 1
+        if self.keep:
+            self.t.append(t)
+            self.x.extend(x)
+
+    def step(self, f_act, rho, saturated: bool) -> None:
+        self.n_steps += 1
+        if self.keep:
+            self.f_act.extend(f_act)
+            self.rho.extend(rho)
+            self.plant_saturated.append(1.0 if saturated else 0.0)
+
+    def trim(self) -> int:
+        """Cut to the intervals that have both their state and their step; returns how many."""
+        n = min(self.n_states, self.n_steps)
+        self.n_states = self.n_steps = n
+        if self.keep:
+            for name, width in (("t", 1), ("x", 13), ("f_act", 4), ("rho", 4), ("plant_saturated", 1)):
+                del getattr(self, name)[n * width :]
+        return n
 
     def save(self, path: str | Path, engine: SimEngine, extra: dict) -> None:
         meta = {
@@ -135,8 +161,13 @@ class TruthLog:
             "impacts": [list(i) for i in engine.impacts],
             **extra,
         }  # fmt: skip
-        np.savez(path, t=np.array(self.t), x=np.array(self.x), f_act=np.array(self.f_act), rho=np.array(self.rho),
-                 plant_saturated=np.array(self.plant_saturated, dtype=float), meta=json.dumps(meta))  # fmt: skip
+
+        def cols(a: array, width: int) -> np.ndarray:
+            return np.frombuffer(a, dtype=float).reshape(-1, width).copy()
+
+        np.savez(path, t=np.frombuffer(self.t, dtype=float).copy(), x=cols(self.x, 13), f_act=cols(self.f_act, 4),
+                 rho=cols(self.rho, 4), plant_saturated=np.frombuffer(self.plant_saturated, dtype=float).copy(),
+                 meta=json.dumps(meta))  # fmt: skip
 
 
 class LockstepServer:
@@ -201,8 +232,7 @@ class LockstepServer:
         self._batch = batch
         if self.face is not None:
             self.face.tick(us, tr, ms.faults.rho(tr.t), self.armed)
-        self.truth.t.append(tr.t)
-        self.truth.x.append(list(tr.p + tr.v + tr.q + tr.omega))
+        self.truth.state(tr.t, tr.p + tr.v + tr.q + tr.omega)
 
     def _checked(self, msg) -> bool:
         """An actuator message with finite controls in range (anything else is counted)."""
@@ -317,6 +347,7 @@ class LockstepServer:
     def run(self, truth_log: str | Path | None = None) -> dict:
         """Serve one mission in lockstep; returns a summary."""
         ms, eng = self.mission, self.engine
+        self.truth.keep = truth_log is not None
         self.log(f"sim-bridge: lockstep on {self.transport} {self.link.port}, waiting for the flight stack")
         deadline = time.monotonic() + self.peer_timeout_s
         while self.link.peer is None:
@@ -346,9 +377,7 @@ class LockstepServer:
         except KeyboardInterrupt:
             pass  # stopped by a signal: the truth so far is still written
         wall = time.perf_counter() - self._t0
-        n = min(len(self.truth.t), len(self.truth.f_act))
-        for name in ("t", "x", "f_act", "rho", "plant_saturated"):
-            del getattr(self.truth, name)[n:]
+        n = self.truth.trim()
         summary = {"sim_time_s": eng.t, "wall_time_s": wall, "link": self.link.stats.as_dict(),
                    "mode": "lockstep" if self.speed is None else f"real time ×{self.speed:g}",
                    "deadline_misses": self.deadline_misses, "intervals": max(n - 1, 0),
@@ -365,9 +394,7 @@ class LockstepServer:
         ms, eng = self.mission, self.engine
         for k in range(n_ticks):
             if k == n_ticks - 1:
-                self.truth.f_act.append(list(eng.state.f))
-                self.truth.rho.append(ms.faults.rho(eng.t))
-                self.truth.plant_saturated.append(False)
+                self.truth.step(eng.state.f, ms.faults.rho(eng.t), False)
                 break
             if self.speed is None or k == 0:  # real time starts once the flight stack has answered once
                 msg = self._await_controls()
@@ -384,9 +411,7 @@ class LockstepServer:
                 thrusts = decode_commands(list(msg.controls[:4]), ms.vehicle) if armed else [0.0] * 4
             row = eng.step(thrusts)
             self._send_batch()  # the flight stack waits on this: bookkeeping comes after
-            self.truth.f_act.append(list(row.f))
-            self.truth.rho.append(row.rho)
-            self.truth.plant_saturated.append(row.plant_saturated)
+            self.truth.step(row.f, row.rho, row.plant_saturated)
 
     def _close(self) -> None:
         self.link.close()

@@ -162,12 +162,11 @@ class TruthLog:
             **extra,
         }  # fmt: skip
 
-        def cols(a: array, width: int) -> np.ndarray:
-            return np.frombuffer(a, dtype=float).reshape(-1, width).copy()
+        def cols(a: array, width: int) -> np.ndarray:  # a view of the array's buffer: no second copy in memory
+            return np.frombuffer(a, dtype=float).reshape(-1, width)
 
-        np.savez(path, t=np.frombuffer(self.t, dtype=float).copy(), x=cols(self.x, 13), f_act=cols(self.f_act, 4),
-                 rho=cols(self.rho, 4), plant_saturated=np.frombuffer(self.plant_saturated, dtype=float).copy(),
-                 meta=json.dumps(meta))  # fmt: skip
+        np.savez(path, t=cols(self.t, 1)[:, 0], x=cols(self.x, 13), f_act=cols(self.f_act, 4), rho=cols(self.rho, 4),
+                 plant_saturated=cols(self.plant_saturated, 1)[:, 0], meta=json.dumps(meta))  # fmt: skip
 
 
 class LockstepServer:

@@ -131,6 +131,23 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _in_pool(n: int, jobs: Sequence[Any], fn: Callable[[Any], Any]) -> Iterator[tuple[Any, Any]]:
+    """fn over jobs in a pool of n spawned processes: (job, result, or the exception it
+    raised) as each finishes; the pool stops when the caller stops reading."""
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=min(n, len(jobs)) or 1, mp_context=ctx, initializer=_worker_init)
+    try:
+        todo = {pool.submit(fn, j): j for j in jobs}
+        while todo:
+            done, _ = wait(todo, return_when=FIRST_COMPLETED)
+            for f in done:
+                j = todo.pop(f)
+                e = f.exception()
+                yield j, (e if e is not None else f.result())
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def pool_executor(workers: int | None = None) -> Executor:
     """A local process pool (spawned interpreters, like Dask's) over `workers` cores
     (default os.cpu_count()); 1 runs in this process."""
@@ -140,18 +157,8 @@ def pool_executor(workers: int | None = None) -> Executor:
         if n == 1:
             yield from serial_executor(specs)
             return
-        ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=min(n, len(specs)) or 1, mp_context=ctx, initializer=_worker_init)
-        try:
-            todo = {pool.submit(execute, s): s for s in specs}
-            while todo:
-                done, _ = wait(todo, return_when=FIRST_COMPLETED)
-                for f in done:
-                    s = todo.pop(f)
-                    e = f.exception()
-                    yield s, (_error_text(e) if e is not None else f.result())
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        for s, res in _in_pool(n, specs, execute):
+            yield s, (_error_text(res) if isinstance(res, BaseException) else res)
 
     return run
 
@@ -191,21 +198,11 @@ def batch_executor(size: int, workers: int | None = None) -> Executor:
                 except Exception as e:
                     yield from ((s, _error_text(e)) for s in c)
             return
-        ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)) or 1, mp_context=ctx, initializer=_worker_init)
-        try:
-            todo = {pool.submit(execute_batch, c): c for c in chunks}
-            while todo:
-                done, _ = wait(todo, return_when=FIRST_COMPLETED)
-                for f in done:
-                    c = todo.pop(f)
-                    e = f.exception()
-                    if e is not None:
-                        yield from ((s, _error_text(e)) for s in c)
-                    else:
-                        yield from zip(c, f.result())
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        for c, res in _in_pool(n, chunks, execute_batch):
+            if isinstance(res, BaseException):
+                yield from ((s, _error_text(res)) for s in c)
+            else:
+                yield from zip(c, res)
 
     return run
 

@@ -184,6 +184,18 @@ def run_direct(
             next_hb += HEARTBEAT_PERIOD_US
             out.send(heartbeat)
 
+    def finished(st, us: int) -> bool:
+        """After each state answered: progress about once a simulated second; True at the end."""
+        nonlocal next_progress, shown
+        if progress is not None and us >= next_progress:
+            next_progress += 1_000_000
+            progress(st.t, ms.duration_s, res.events[shown:])
+            shown = len(res.events)
+        if us >= end_us:
+            res.completed = True
+            return True
+        return False
+
     def guarded(step) -> list[float]:
         """The thrusts to send: NaN or inf never reaches the motors (the failsafe thrust
         goes instead); a finite command updates the failsafe's hover lift."""
@@ -250,12 +262,7 @@ def run_direct(
                         last_batch = [m for m in recent if m.time_usec > us] + sent
                         link.send(*last_batch)
                         recent = (recent + sent)[-REPEAT_COMMANDS:]
-                    if progress is not None and us >= next_progress:
-                        next_progress += 1_000_000
-                        progress(st.t, ms.duration_s, res.events[shown:])
-                        shown = len(res.events)
-                    if us >= end_us:
-                        res.completed = True
+                    if finished(st, us):
                         return res
                     continue
                 target = ms.target.at(st.t)
@@ -269,12 +276,7 @@ def run_direct(
                                                                              FLAG_LOCKSTEP)  # fmt: skip
                     link.send(last_cmd)
                 book(st, step, target, decode_commands(u, P), tick_s, us)
-                if progress is not None and us >= next_progress:
-                    next_progress += 1_000_000
-                    progress(st.t, ms.duration_s, res.events[shown:])
-                    shown = len(res.events)
-                if us >= end_us:
-                    res.completed = True
+                if finished(st, us):
                     return res
             if got:
                 continue

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from companion.vehicle import invert4
+from companion.xmath import allof, both, either, fmax, fmin, negate, where
 
 
 @dataclass(slots=True)
@@ -25,11 +26,14 @@ def _max_scale(b: list[float], d: list[float], hi: list[float]) -> float:
     """Largest s in [0, 1] with 0 ≤ b_i + s d_i ≤ hi_i for all i (b already feasible)."""
     s = 1.0
     for bi, di, hii in zip(b, d, hi):
-        if di > 1e-15:
-            s = min(s, (hii - bi) / di)
-        elif di < -1e-15:
-            s = min(s, -bi / di)
-    return max(s, 0.0)
+        up, down = di > 1e-15, di < -1e-15
+        dd = where(either(up, down), di, 1.0)
+        s = where(up, fmin(s, (hii - bi) / dd), where(down, fmin(s, -bi / dd), s))
+    return fmax(s, 0.0)
+
+
+def _fits(f: float, hi: float) -> bool:
+    return both(f >= 0.0, f <= hi)
 
 
 class Allocator:
@@ -44,7 +48,11 @@ class Allocator:
         cu = self.cols[0]
         if not math.isfinite(self.f_max):
             return math.inf
-        return min(self.f_max * r / c for r, c in zip(rho_hat, cu) if c > 0.0)
+        out = math.inf
+        for r, c in zip(rho_hat, cu):
+            if c > 0.0:
+                out = fmin(out, self.f_max * r / c)
+        return out
 
     def allocate(self, w: tuple[float, float, float, float] | list[float], rho_hat: list[float]) -> Allocation:
         cu, cr, cp, cy = self.cols
@@ -62,18 +70,21 @@ class Allocator:
         yw = [cy[0] * tz * i0, cy[1] * tz * i1, cy[2] * tz * i2, cy[3] * tz * i3]
         full = [base[0] + rp[0] + yw[0], base[1] + rp[1] + yw[1], base[2] + rp[2] + yw[2], base[3] + rp[3] + yw[3]]
         f0, f1, f2, f3 = full
-        if 0.0 <= f0 <= fm and 0.0 <= f1 <= fm and 0.0 <= f2 <= fm and 0.0 <= f3 <= fm:
+        fits = both(both(_fits(f0, fm), _fits(f1, fm)), both(_fits(f2, fm), _fits(f3, fm)))
+        if allof(fits):
             return Allocation(full, False, 1.0, 1.0)
         hi = [fm] * 4
         # lift alone must fit: clip the collective
-        if not all(0.0 <= b <= self.f_max for b in base):
-            if u <= 0.0 or not math.isfinite(u):
-                base = [0.0] * 4
-            else:
-                k = min(self.f_max / b for b in base if b > 0.0)
-                base = [b * min(k, 1.0) for b in base]
+        b0, b1, b2, b3 = base
+        lift_fits = both(both(_fits(b0, fm), _fits(b1, fm)), both(_fits(b2, fm), _fits(b3, fm)))
+        no_lift = either(u <= 0.0, negate(math.isfinite(u)))
+        k = math.inf
+        for b in base:
+            k = where(b > 0.0, fmin(k, fm / where(b > 0.0, b, 1.0)), k)
+        k = fmin(k, 1.0)
+        base = [where(lift_fits, b, where(no_lift, 0.0, b * k)) for b in base]
         beta = _max_scale(base, rp, hi)
         mid = [base[i] + beta * rp[i] for i in range(4)]
         alpha = _max_scale(mid, yw, hi)
-        f = [min(max(mid[i] + alpha * yw[i], 0.0), self.f_max) for i in range(4)]
-        return Allocation(f, True, alpha, beta)
+        f = [where(fits, full[i], fmin(fmax(mid[i] + alpha * yw[i], 0.0), fm)) for i in range(4)]
+        return Allocation(f, negate(fits), where(fits, 1.0, alpha), where(fits, 1.0, beta))

@@ -1,13 +1,17 @@
 """Artificial potential fields (SPEC §5): backstepping attraction, improved repulsion
 with the height factor, the paper-literal height form and the traditional baseline.
 
-Pure functions of positions; plain floats (a call per control tick must be cheap).
+Pure functions of positions; plain floats (a call per control tick must be cheap), and
+branch-free (companion/xmath.py) so that the batch simulator runs the same source over
+arrays of scenarios.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+from companion.xmath import anyof, both, count, either, fmax, fmin, negate, where
 
 Vec3 = tuple[float, float, float]
 
@@ -110,13 +114,12 @@ def planar_repulsion(dx: float, dy: float, ob: Obstacle, gains: APFGains) -> tup
     tracking margin δ (gains.rc_margin_m) r_c reads r_c + δ throughout.
     """
     d2 = dx * dx + dy * dy
-    rc = ob.r_c + min(gains.rc_margin_m, 0.5 * (ob.r_p - ob.r_c))
+    rc = ob.r_c + fmin(gains.rc_margin_m, 0.5 * (ob.r_p - ob.r_c))
     rp2, rc2 = ob.r_p * ob.r_p, rc * rc
-    den = max(d2 - rc2, gains.singular_floor * (rp2 - rc2))
+    den = fmax(d2 - rc2, gains.singular_floor * (rp2 - rc2))
     s = gains.k_rep * 4.0 * (rp2 - rc2) * (rp2 - d2) / (den * den * den)
-    if d2 < 1e-18:  # on the axis: push along +x deterministically
-        return (s * 1e-9, 0.0)
-    return (s * dx, s * dy)
+    axis = d2 < 1e-18  # on the axis: push along +x deterministically
+    return (where(axis, s * 1e-9, s * dx), where(axis, 0.0, s * dy))
 
 
 def khatib_repulsion(dx: float, dy: float, ob: Obstacle, gains: APFGains) -> tuple[float, float]:
@@ -124,11 +127,11 @@ def khatib_repulsion(dx: float, dy: float, ob: Obstacle, gains: APFGains) -> tup
     to the collision cylinder's surface and ρ_s = r_p − r_c. Floored like the planar field."""
     d = math.sqrt(dx * dx + dy * dy)
     rs = ob.r_p - ob.r_c
-    rho = max(d - ob.r_c, gains.singular_floor * rs)
+    rho = fmax(d - ob.r_c, gains.singular_floor * rs)
     mag = gains.k_zeta * (1.0 / rho - 1.0 / rs) / (rho * rho)
-    if d < 1e-9:
-        return (mag, 0.0)
-    return (mag * dx / d, mag * dy / d)
+    axis = d < 1e-9
+    dd = where(axis, 1.0, d)
+    return (where(axis, mag, mag * dx / dd), where(axis, 0.0, mag * dy / dd))
 
 
 def repulsion(
@@ -137,37 +140,35 @@ def repulsion(
     """Σ F_i over obstacles (paper (11), Algorithm 1), with the trap test
     Z_xy = |p_xy − p_target,xy| > 2 r_p."""
     x, y, z = p
-    zxy = math.hypot(x - p_t[0], y - p_t[1])
+    ex, ey = x - p_t[0], y - p_t[1]
+    zxy = math.sqrt(ex * ex + ey * ey)  # not hypot: sqrt is IEEE-exact over arrays too
     fx = fy = fz = 0.0
     trapped = False
     active = 0
     for ob in obstacles:
         dx, dy = x - ob.x, y - ob.y
-        d2 = dx * dx + dy * dy
-        if d2 >= ob.r_p * ob.r_p:
+        inside = dx * dx + dy * dy < ob.r_p * ob.r_p
+        if not anyof(inside):
             continue
         if form == TRADITIONAL:
-            if z <= ob.z_o:
+            on = both(inside, z <= ob.z_o)
+            if anyof(on):
                 px, py = khatib_repulsion(dx, dy, ob, gains)
-                fx += px
-                fy += py
-                active += 1
+                fx, fy = where(on, fx + px, fx), where(on, fy + py, fy)
+                active = active + count(on)
             continue
         # Inside r_c the paper's field is undefined; we keep pushing out with the
         # clamped value rather than switching off inside the collision cylinder.
-        if zxy > 2.0 * ob.r_p:
-            if z < ob.z_o + ob.r_c:
-                px, py = planar_repulsion(dx, dy, ob, gains)
-                # height factor: clearance form (z_oi + r_c − z) or literal (z_oi − z)
-                h = ob.z_o + ob.r_c + gains.clearance_margin_m - z if form == IMPROVED else ob.z_o - z
-                fx += px
-                fy += py
-                fz += gains.k_h * 2.0 * (1.0 + zxy / (2.0 * ob.r_p)) * h
-                trapped = True
-                active += 1
-        elif z <= ob.z_o:
-            px, py = planar_repulsion(dx, dy, ob, gains)
-            fx += px
-            fy += py
-            active += 1
+        far = zxy > 2.0 * ob.r_p
+        lift = both(both(inside, far), z < ob.z_o + ob.r_c)  # the trapped branch
+        on = either(lift, both(both(inside, negate(far)), z <= ob.z_o))
+        if not anyof(on):
+            continue
+        px, py = planar_repulsion(dx, dy, ob, gains)
+        fx, fy = where(on, fx + px, fx), where(on, fy + py, fy)
+        # height factor: clearance form (z_oi + r_c − z) or literal (z_oi − z)
+        h = ob.z_o + ob.r_c + gains.clearance_margin_m - z if form == IMPROVED else ob.z_o - z
+        fz = where(lift, fz + gains.k_h * 2.0 * (1.0 + zxy / (2.0 * ob.r_p)) * h, fz)
+        trapped = either(trapped, lift)
+        active = active + count(on)
     return RepulsionResult((fx, fy, fz), trapped, active)

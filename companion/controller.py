@@ -17,6 +17,7 @@ from companion.position import AttitudeDemand, PositionGains, position_control
 from companion.reference import FeasibleForce, ReferenceGenerator, ReferenceOutput
 from companion.state import TargetState, VehicleState
 from companion.vehicle import VehicleParams, effectiveness_matrix
+from companion.xmath import where
 
 
 @dataclass(frozen=True)
@@ -87,13 +88,8 @@ class Controller:
         self._reanchored = False
         if C.heading == "target":
             dx, dy = target.p[0] - s.p[0], target.p[1] - s.p[1]
-            psi_d = (
-                math.atan2(dy, dx)
-                if dx * dx + dy * dy > 0.25
-                else self.ftc.cf_eta.x[3]
-                if self.ftc.cf_eta.x
-                else C.psi_d_rad
-            )
+            held = self.ftc.cf_eta.x[3] if self.ftc.cf_eta.x else C.psi_d_rad
+            psi_d = where(dx * dx + dy * dy > 0.25, math.atan2(dy, dx), held)
         else:
             psi_d = C.psi_d_rad
         att = position_control(s.p, s.v, ref.p_d, ref.v_d, ref.F_ref, psi_d, P.m, P.g, C.position, C.limits, fmax_tot)

@@ -39,6 +39,8 @@ FAST_MODULES = (
     "sim_bridge/engine.py",
     "sim_bridge/world.py",
     "sim_bridge/sensors.py",
+    "sim_bridge/px4_api.py",
+    "companion/xmath.py",
     "companion/vehicle.py",
     "companion/state.py",
     "companion/frames.py",
@@ -52,9 +54,9 @@ FAST_MODULES = (
     "companion/estimation/wrench.py",
     "companion/fault_monitor.py",
     "companion/wire.py",
+    "companion/adapter.py",
     "companion/mission/model.py",
     "companion/mission/runner.py",
-    "companion/mission/batch_runner.py",
 )
 
 
@@ -212,22 +214,6 @@ def _load_group_lib() -> bool:
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return True
-
-
-def source_module(name: str):
-    """A private, interpreted copy of a fast module, executed from its `.py` source (the
-    batch simulator runs the same equations over arrays of scenarios, which a compiled
-    module's float-typed functions refuse)."""
-    private = name + "__source"
-    if private in sys.modules:
-        return sys.modules[private]
-    spec = importlib.util.spec_from_file_location(private, ROOT / (name.replace(".", "/") + ".py"))
-    if spec is None or spec.loader is None:
-        raise ImportError(f"no source for {name}")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[private] = mod  # dataclasses look their module up while the class is built
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def clean() -> None:

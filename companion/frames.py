@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 
+from companion.xmath import clamp
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
@@ -142,7 +144,7 @@ def quat_to_euler(q: Quat) -> Vec3:
     w, x, y, z = q
     phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = 2.0 * (w * y - z * x)
-    theta = math.asin(1.0 if s > 1.0 else -1.0 if s < -1.0 else s)
+    theta = math.asin(clamp(s, -1.0, 1.0))
     psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return (phi, theta, psi)
 

@@ -26,6 +26,7 @@ import numpy as np
 from companion.allocation import Allocation, Allocator
 from companion.frames import wrap_pi
 from companion.vehicle import VehicleParams
+from companion.xmath import anyof, both, clamp, fmax, fmin, negate, where
 
 Vec4 = tuple[float, float, float, float]
 
@@ -184,7 +185,7 @@ class AdaptiveFTC:
         ]
         q0, q1, q2, q3 = z4
         if G.sat == "sgn":
-            sz = [1.0 if v > 0 else -1.0 if v < 0 else 0.0 for v in z4]
+            sz = [where(v > 0, 1.0, where(v < 0, -1.0, 0.0)) for v in z4]
         else:
             ie = 1.0 / G.eps
             tanh = math.tanh
@@ -217,7 +218,7 @@ class AdaptiveFTC:
         nu3 = -k4[3] * s3 - (cp * tt * az1 - sp * az2 + cp * ict * az3) - (Jx - Jy) / Jz * pr * qr + wdd[3]
         # B ρ̂ f = ν with B = M L:  L diag(ρ̂) f = M⁻¹ ν = [u, τx, τy, τz]
         cc = cp * ct
-        m0 = cc / P.m if cc > 0.2 else 0.2 / P.m  # guard the lift singularity at large tilt
+        m0 = where(cc > 0.2, cc / P.m, 0.2 / P.m)  # guard the lift singularity at large tilt
         w = (nu0 / m0, Jx * nu1, Jy * nu2, Jz * nu3)
         al = self.alloc.allocate(w, self.rho_hat)
         f = al.f
@@ -228,10 +229,10 @@ class AdaptiveFTC:
             fm = P.f_max
             fp = self.f_applied
             f = [
-                min(max(fp[0] + (f[0] - fp[0]) * lead, 0.0), fm),
-                min(max(fp[1] + (f[1] - fp[1]) * lead, 0.0), fm),
-                min(max(fp[2] + (f[2] - fp[2]) * lead, 0.0), fm),
-                min(max(fp[3] + (f[3] - fp[3]) * lead, 0.0), fm),
+                fmin(fmax(fp[0] + (f[0] - fp[0]) * lead, 0.0), fm),
+                fmin(fmax(fp[1] + (f[1] - fp[1]) * lead, 0.0), fm),
+                fmin(fmax(fp[2] + (f[2] - fp[2]) * lead, 0.0), fm),
+                fmin(fmax(fp[3] + (f[3] - fp[3]) * lead, 0.0), fm),
             ]
             # the adaptive laws use the applied thrusts (nominal first-order motor model)
             fa = self.f_applied = [
@@ -243,13 +244,13 @@ class AdaptiveFTC:
         else:
             fa = self.f_applied = f
         # anti-windup: integrate only while the demand fits, and bound the integral
-        if not al.saturated:
+        fits = negate(al.saturated)
+        if anyof(fits):
             for j in range(4):
                 lim = G.int_limit[j]
-                v = self.integ[j] + e[j] * dt
-                self.integ[j] = lim if v > lim else -lim if v < -lim else v
-        airborne = eta[0] > G.adapt_min_height_m
-        if airborne and not al.saturated:
+                self.integ[j] = where(fits, clamp(self.integ[j] + e[j] * dt, -lim, lim), self.integ[j])
+        adapt = both(eta[0] > G.adapt_min_height_m, fits)  # airborne, and the demand fits
+        if anyof(adapt):
             zM0, zM1, zM2, zM3 = s0 * m0, s1 / Jx, s2 / Jy, s3 / Jz  # z5ᵀ M
             if self.adapt_rho:
                 L0, L1, L2, L3 = self._Lf
@@ -258,10 +259,10 @@ class AdaptiveFTC:
                     zb = zM0 * L0[i] + zM1 * L1[i] + zM2 * L2[i] + zM3 * L3[i]  # z5ᵀ B_i
                     r = self.rho_hat[i] + dt * G.gamma1[i] * zb * fa[i]
                     if tgt is not None:  # "fused": pulled toward the wrench estimate
-                        r += dt * pull * (tgt[i] - self.rho_hat[i])
-                    self.rho_hat[i] = G.rho_min if r < G.rho_min else 1.0 if r > 1.0 else r
+                        r = r + dt * pull * (tgt[i] - self.rho_hat[i])
+                    self.rho_hat[i] = where(adapt, clamp(r, G.rho_min, 1.0), self.rho_hat[i])
             for j in range(4):
                 d = db[j] + dt * (G.gamma2[j] * a1[j] * abs(z4[j]) - G.sigma * db[j])
-                self.dbar_hat[j] = 0.0 if d < 0.0 else G.dbar_max if d > G.dbar_max else d
+                self.dbar_hat[j] = where(adapt, clamp(d, 0.0, G.dbar_max), db[j])
         V2 = 0.5 * (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3) + 0.5 * (s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3)
         return FTCOutput(f, al, e, z4, z5, eta_c, list(self.rho_hat), list(self.dbar_hat), V2)

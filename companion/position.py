@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from companion.reference import FeasibleForce, project_force
+from companion.xmath import clamp
 
 Vec3 = tuple[float, float, float]
 
@@ -56,6 +57,6 @@ def position_control(
     u_d = math.sqrt(o1 * o1 + o2 * o2 + o3 * o3)
     s, c = math.sin(psi_d), math.cos(psi_d)
     arg = (o1 * s - o2 * c) / u_d
-    phi_d = math.asin(1.0 if arg > 1.0 else -1.0 if arg < -1.0 else arg)
+    phi_d = math.asin(clamp(arg, -1.0, 1.0))
     theta_d = math.atan2(o1 * c + o2 * s, o3)
     return AttitudeDemand((o1, o2, o3), u_d, phi_d, theta_d, z3)

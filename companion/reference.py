@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from companion.apf import IMPROVED, TRADITIONAL, APFGains, Obstacle, attraction, repulsion
+from companion.xmath import anyof, both, count, either, fmax, fmin, negate, where
 
 Vec3 = tuple[float, float, float]
 
@@ -30,28 +31,23 @@ def project_force(F: Vec3, m: float, g: float, lim: FeasibleForce, f_total_max: 
     Returns the projected force and whether anything was cut.
     """
     fx, fy, fz = F
-    cut = False
-    if not (math.isfinite(fx) and math.isfinite(fy)):  # NaN → 0, ±inf → a huge finite push
-        fx = 0.0 if fx != fx else max(min(fx, 1e12), -1e12)
-        fy = 0.0 if fy != fy else max(min(fy, 1e12), -1e12)
-        cut = True
+    # NaN → 0, ±inf → a huge finite push
+    cut = negate(both(math.isfinite(fx), math.isfinite(fy)))
+    fx = where(cut, where(fx != fx, 0.0, fmax(fmin(fx, 1e12), -1e12)), fx)
+    fy = where(cut, where(fy != fy, 0.0, fmax(fmin(fy, 1e12), -1e12)), fy)
     t_min = lim.lift_floor_frac * m * g
-    if not fz >= t_min:
-        fz = t_min
-        cut = True
-    fmax = lim.thrust_frac * f_total_max
-    if fz > fmax:
-        fz = fmax
-        cut = True
+    low = negate(fz >= t_min)
+    fz = where(low, t_min, fz)
+    fmax_ = lim.thrust_frac * f_total_max
+    high = fz > fmax_
+    fz = where(high, fmax_, fz)
     hmax = fz * math.tan(math.radians(lim.tilt_max_deg))
-    if math.isfinite(fmax):
-        hmax = min(hmax, math.sqrt(max(fmax * fmax - fz * fz, 0.0)))
-    h = math.hypot(fx, fy)
-    if h > hmax:
-        s = hmax / h
-        fx, fy = fx * s, fy * s
-        cut = True
-    return (fx, fy, fz), cut
+    hmax = where(math.isfinite(fmax_), fmin(hmax, math.sqrt(fmax(fmax_ * fmax_ - fz * fz, 0.0))), hmax)
+    h = math.sqrt(fx * fx + fy * fy)  # not hypot: sqrt is IEEE-exact over arrays too
+    over = h > hmax
+    s = hmax / where(over, h, 1.0)
+    fx, fy = where(over, fx * s, fx), where(over, fy * s, fy)
+    return (fx, fy, fz), either(either(cut, low), either(high, over))
 
 
 # Top guard: gain of the guard's vertical-velocity loop (1/s) and the climb rate per metre
@@ -76,24 +72,25 @@ def top_guard_lift(p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], gains: APF
     if h <= 0.0:
         return -math.inf
     x, y, z = p
+    ab = gains.top_guard_brake_mps2
     v_min = -math.inf
-    braking = False
-    reach = math.hypot(v[0], v[1]) * max(-v[2], 0.0) / gains.top_guard_brake_mps2
+    ff = 0.0  # the braking profile's deceleration, where it binds
+    reach = math.sqrt(v[0] * v[0] + v[1] * v[1]) * fmax(-v[2], 0.0) / ab
     for ob in obstacles:
-        if z < ob.z_o - h:
-            continue
         r = ob.r_c + gains.top_guard_margin_m + reach
         dx, dy = x - ob.x, y - ob.y
-        if dx * dx + dy * dy >= r * r:
+        over = both(z >= ob.z_o - h, dx * dx + dy * dy < r * r)
+        if not anyof(over):
             continue
         gap = z - (ob.z_o + h)
-        vm = -math.sqrt(2.0 * gains.top_guard_brake_mps2 * gap) if gap > 0.0 else -GUARD_CLIMB * gap
-        if vm > v_min:
-            v_min, braking = vm, gap > 0.0
-    if v[2] >= v_min:
+        vm = where(gap > 0.0, -math.sqrt(2.0 * ab * fmax(gap, 0.0)), -GUARD_CLIMB * gap)
+        tighter = both(over, vm > v_min)
+        v_min = where(tighter, vm, v_min)
+        ff = where(tighter, where(gap > 0.0, ab, 0.0), ff)
+    binds = v[2] < v_min
+    if not anyof(binds):
         return -math.inf
-    ff = gains.top_guard_brake_mps2 if braking else 0.0
-    return m * (g + ff + GUARD_KV * (v_min - v[2])) + Kz * v[2]
+    return where(binds, m * (g + ff + GUARD_KV * (v_min - v[2])) + Kz * v[2], -math.inf)
 
 
 def speed_limit(F: Vec3, p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], m: float, K: Vec3, g: float,
@@ -108,34 +105,33 @@ def speed_limit(F: Vec3, p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], m: f
     if ab < math.inf:
         delta = gains.rc_margin_m
         for ob in obstacles:
-            if p[2] >= ob.z_o + gains.top_guard_height_m:
-                continue
             dx, dy = p[0] - ob.x, p[1] - ob.y
-            d = math.hypot(dx, dy)
-            if d < 1e-9:
+            d = math.sqrt(dx * dx + dy * dy)
+            below = both(p[2] < ob.z_o + gains.top_guard_height_m, d >= 1e-9)
+            if not anyof(below):
                 continue
-            nx, ny = -dx / d, -dy / d  # toward the obstacle's axis
+            dd = where(below, d, 1.0)
+            nx, ny = -dx / dd, -dy / dd  # toward the obstacle's axis
             close = v[0] * nx + v[1] * ny
-            if close <= 0.0:
-                continue
-            c_max = math.sqrt(2.0 * ab * max(d - ob.r_c - min(delta, 0.5 * (ob.r_p - ob.r_c)), 0.0))
-            if close <= c_max:
+            c_max = math.sqrt(2.0 * ab * fmax(d - ob.r_c - fmin(delta, 0.5 * (ob.r_p - ob.r_c)), 0.0))
+            closing = both(below, both(close > 0.0, close > c_max))  # faster than the profile
+            if not anyof(closing):
                 continue
             along = fx * nx + fy * ny
             cap = (K[0] * nx * nx + K[1] * ny * ny) * close - m * (ab + GUARD_KV * (close - c_max))
-            if along > cap:
-                fx, fy = fx + (cap - along) * nx, fy + (cap - along) * ny
+            act = both(closing, along > cap)
+            fx, fy = where(act, fx + (cap - along) * nx, fx), where(act, fy + (cap - along) * ny, fy)
     vdn = gains.v_down_max_mps
-    if v[2] < -vdn:
-        fz = max(fz, m * (g + GUARD_KV * (-vdn - v[2])) + K[2] * v[2])
-    s = math.hypot(v[0], v[1])
+    fz = where(v[2] < -vdn, fmax(fz, m * (g + GUARD_KV * (-vdn - v[2])) + K[2] * v[2]), fz)
+    s = math.sqrt(v[0] * v[0] + v[1] * v[1])
     vmax = gains.v_xy_max_mps
-    if s > vmax:
-        ux, uy = v[0] / s, v[1] / s
-        along = fx * ux + fy * uy
-        cap = (K[0] * ux * ux + K[1] * uy * uy) * s - m * GUARD_KV * (s - vmax)
-        if along > cap:
-            fx, fy = fx + (cap - along) * ux, fy + (cap - along) * uy
+    fast = s > vmax
+    ss = where(fast, s, 1.0)
+    ux, uy = v[0] / ss, v[1] / ss
+    along = fx * ux + fy * uy
+    cap = (K[0] * ux * ux + K[1] * uy * uy) * s - m * GUARD_KV * (s - vmax)
+    act = both(fast, along > cap)
+    fx, fy = where(act, fx + (cap - along) * ux, fx), where(act, fy + (cap - along) * uy, fy)
     return (fx, fy, fz)
 
 
@@ -192,11 +188,13 @@ class ReferenceGenerator:
         if self.p_r is None:
             self.anchor(p, v)
         else:
-            dx, dy, dz = p[0] - self.p_r[0], p[1] - self.p_r[1], p[2] - self.p_r[2]
-            if dx * dx + dy * dy + dz * dz > self.leash_m * self.leash_m:
-                self.anchor(p, v)
-                self.reanchor_count += 1
-                re = True
+            p0, v0 = self.p_r, self.v_r
+            dx, dy, dz = p[0] - p0[0], p[1] - p0[1], p[2] - p0[2]
+            re = dx * dx + dy * dy + dz * dz > self.leash_m * self.leash_m
+            if anyof(re):
+                self.p_r = [where(re, p[0], p0[0]), where(re, p[1], p0[1]), where(re, p[2], p0[2])]
+                self.v_r = [where(re, v[0], v0[0]), where(re, v[1], v0[1]), where(re, v[2], v0[2])]
+                self.reanchor_count = self.reanchor_count + count(re)
         pr = (self.p_r[0], self.p_r[1], self.p_r[2])  # type: ignore[index]
         vr = (self.v_r[0], self.v_r[1], self.v_r[2])
         fa = attraction(pr, vr, p_t, v_t, a_t, self.m, self.K, self.g, self.gains)
@@ -204,8 +202,7 @@ class ReferenceGenerator:
         F = (fa[0] + rep.force[0], fa[1] + rep.force[1], fa[2] + rep.force[2])
         if self.form != TRADITIONAL:  # the traditional baseline stays the paper's (6)–(9)
             fz_min = top_guard_lift(pr, vr, self.obstacles, self.gains, self.m, self.K[2], self.g)
-            if F[2] < fz_min:
-                F = (F[0], F[1], fz_min)
+            F = (F[0], F[1], where(F[2] < fz_min, fz_min, F[2]))
             F = speed_limit(F, pr, vr, self.obstacles, self.m, self.K, self.g, self.gains)
         self.F, self.projected = project_force(F, self.m, self.g, self.limits, f_total_max)
         self.trapped = rep.trapped
@@ -215,10 +212,11 @@ class ReferenceGenerator:
         """Integrate the virtual mass over dt with the held force (constant-acceleration step)."""
         assert self.p_r is not None, "force_update must run first"
         m, K, g, F = self.m, self.K, self.g, self.F
-        for i in range(3):
-            a = (-K[i] * self.v_r[i] + F[i]) / m - (g if i == 2 else 0.0)
-            self.p_r[i] += self.v_r[i] * dt + 0.5 * a * dt * dt
-            self.v_r[i] += a * dt
+        pr, vr = self.p_r, self.v_r
+        for i in range(3):  # new values, not in place: over arrays the outputs share them
+            a = (-K[i] * vr[i] + F[i]) / m - (g if i == 2 else 0.0)
+            pr[i] = pr[i] + (vr[i] * dt + 0.5 * a * dt * dt)
+            vr[i] = vr[i] + a * dt
 
     def output(self, reanchored: bool = False) -> ReferenceOutput:
         assert self.p_r is not None

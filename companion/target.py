@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 
 from companion.state import TargetState
+from companion.xmath import allof, either, fmin, where
 
 
 @dataclass(frozen=True)
@@ -25,12 +26,14 @@ class TargetPath:
         x, y = self.start
         t0 = 0.0
         vx = vy = 0.0
+        done = False  # t is within an earlier segment
         for seg in self.segments:
-            vx, vy = seg.velocity
-            t1 = min(seg.until_s, t)
-            x += vx * (t1 - t0)
-            y += vy * (t1 - t0)
+            sx, sy = seg.velocity
+            t1 = fmin(seg.until_s, t)
+            x, y = where(done, x, x + sx * (t1 - t0)), where(done, y, y + sy * (t1 - t0))
+            vx, vy = where(done, vx, sx), where(done, vy, sy)
             t0 = t1
-            if t < seg.until_s:
+            done = either(done, t < seg.until_s)
+            if allof(done):
                 break
         return TargetState((x, y, self.height_m), (vx, vy, 0.0), (0.0, 0.0, 0.0))

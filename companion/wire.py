@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from companion.frames import state_enu_flu_to_ned_frd, state_ned_frd_to_enu_flu
 from companion.state import VehicleState
 from companion.vehicle import VehicleParams, command_to_thrust, thrust_to_command
+from companion.xmath import allof, fmin, where
 
 
 def f32(values) -> list[float]:
@@ -42,7 +43,7 @@ def decode_state(f: StateFields) -> VehicleState:
     """Wire values → internal ENU/FLU state (the companion's side; the one state adapter)."""
     p, v, q, w = state_ned_frd_to_enu_flu(f.ned)
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if not n > 0.0:
+    if not allof(n > 0.0):
         raise ValueError("zero attitude quaternion")
     return VehicleState(f.time_usec * 1e-6, p, v, (q[0] / n, q[1] / n, q[2] / n, q[3] / n), w)
 
@@ -60,7 +61,7 @@ def encode_commands(f: list[float], p: VehicleParams) -> list[float]:
     fs, k = full_scale_thrust(p), p.thrust_curve_k
     if k == 0.0:  # linear curve: u = f / f_full, clipped (NaN → 0)
         i = 1.0 / fs
-        return f32([min(u, 1.0) if u > 0.0 else 0.0 for u in (f[0] * i, f[1] * i, f[2] * i, f[3] * i)])
+        return f32([where(u > 0.0, fmin(u, 1.0), 0.0) for u in (f[0] * i, f[1] * i, f[2] * i, f[3] * i)])
     return f32([thrust_to_command(fi, fs, k) for fi in f])
 
 
@@ -68,5 +69,5 @@ def decode_commands(u: list[float], p: VehicleParams) -> list[float]:
     """Normalized commands → motor thrust setpoints (N), the simulator's side."""
     fs, k = full_scale_thrust(p), p.thrust_curve_k
     if k == 0.0:
-        return [min(ui, 1.0) * fs if ui > 0.0 else 0.0 for ui in u]
+        return [where(ui > 0.0, fmin(ui, 1.0) * fs, 0.0) for ui in u]
     return [command_to_thrust(ui, fs, k) for ui in u]

@@ -1,143 +1,157 @@
-"""N scenarios' truth models stepped together (issue #6's batch simulator): the rigid-body
-state is held as arrays over scenarios and integrated with the very source of
-sim_bridge/dynamics.py — `rk4_free`, `deriv`, `_inputs` — executed over numpy arrays.
+"""N scenarios' truth models stepped together (issue #6's batch simulator): every value
+that is one float per scenario is an array over scenarios, and the physics is the very
+source of sim_bridge/dynamics.py and faults.py run over those arrays (companion/arraymode.py).
 
-The per-scenario parts that branch stay scalar and reuse the single-run code: motor
-clipping, ρ(t) and the disturbance schedule, the ground plane (only for the scenarios
-that reached z ≤ 0 in a step) and the collision test (only for scenarios near an
-obstacle). Each SimEngine keeps its own sensors, world and clock, so a batch of N gives
-the trajectories of N single runs.
+Per-scenario schedules (faults, disturbances) and obstacle fields are padded to a common
+shape with entries that never act (windows that never open, cylinders far away), so the
+arrays line up. Only bookkeeping stays per scenario: a ground impact or a collision is
+recorded for the scenarios it happened to, with the single-run World.
 """
 
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
+from collections.abc import Sequence
 
 import numpy as np
 
-from companion import fastpath
-from sim_bridge.dynamics import NO_DISTURBANCE, PlantState
-from sim_bridge.engine import SimEngine
+from companion import arraymode
+from companion.mission.model import Mission
+from sim_bridge.dynamics import PlantState
+from sim_bridge.world import World
 
-# `math` for the source copy: sqrt over arrays (IEEE, so the same bits as math.sqrt);
-# exp only ever sees the scalar dt/τ.
-_ARRAY_MATH = SimpleNamespace(sqrt=np.sqrt, exp=math.exp)
+INF = math.inf
 
 
-def _array_dynamics():
-    src = fastpath.source_module("sim_bridge.dynamics")
-    src.math = _ARRAY_MATH
-    src.max = np.maximum  # disturbance_body_rates' guard, elementwise
-    return src
+def _col(values: Sequence[float]) -> np.ndarray:
+    return np.array(values, dtype=np.float64)
+
+
+def padded_faults(A, mss: Sequence[Mission]):
+    """One FaultSchedule over arrays: window slot j holds each scenario's j-th window (a
+    window that never opens where a scenario has fewer); the last open window still wins."""
+    n = max((len(m.faults.windows) for m in mss), default=0)
+    ws = []
+    for j in range(n):
+        got = [m.faults.windows[j] if j < len(m.faults.windows) else None for m in mss]
+        ws.append(A.faults.FaultWindow(
+            _col([w.start_s if w else INF for w in got]), _col([w.end_s if w else INF for w in got]),
+            tuple(_col([w.rho[i] if w else 1.0 for w in got]) for i in range(4)),
+        ))  # fmt: skip
+    return A.faults.FaultSchedule(tuple(ws))
+
+
+def padded_disturbances(A, mss: Sequence[Mission]):
+    """One DisturbanceSchedule over arrays, slots per kind in each scenario's own order."""
+    ws = []
+    for kind, width in (("paper", 4), ("force", 3), ("torque", 3)):
+        per = [[w for w in m.disturbances.windows if w.kind == kind] for m in mss]
+        for j in range(max((len(p) for p in per), default=0)):
+            got = [p[j] if j < len(p) else None for p in per]
+            bias = any(w is not None and w.bias for w in got)
+            ws.append(A.faults.DisturbanceWindow(
+                kind, _col([w.start_s if w else INF for w in got]), _col([w.end_s if w else INF for w in got]),
+                tuple(_col([w.amplitude[i] if w else 0.0 for w in got]) for i in range(width)),
+                _col([w.omega_rad_s if w else 0.0 for w in got]), _col([w.phase_rad if w else 0.0 for w in got]),
+                tuple(_col([w.bias[i] if w and w.bias else 0.0 for w in got]) for i in range(width)) if bias else (),
+            ))  # fmt: skip
+    return A.faults.DisturbanceSchedule(tuple(ws))
+
+
+# A cylinder that never acts: far outside every field, below the ground.
+_FAR = (1e6, 1e6, -1.0, 1.0, 0.5)
+
+
+def padded_obstacles(A, mss: Sequence[Mission]) -> tuple:
+    """Obstacle slot j holds each scenario's j-th obstacle (one that never acts where a
+    scenario has fewer): the fields sum over slots in each scenario's own order."""
+    n = max((len(m.obstacles) for m in mss), default=0)
+    out = []
+    for j in range(n):
+        got = [_FAR if j >= len(m.obstacles) else _shape(m.obstacles[j]) for m in mss]
+        out.append(A.apf.Obstacle(*(_col(c) for c in zip(*got))))
+    return tuple(out)
+
+
+def _shape(o) -> tuple[float, float, float, float, float]:
+    return (o.x, o.y, o.z_o, o.r_p, o.r_c)
+
+
+def _cylinder(o) -> tuple[float, float, float, float]:
+    return (o.x, o.y, o.z_o, o.r_c * o.r_c)  # as World keeps it
 
 
 class BatchPlant:
-    """Steps the plants of `engines` (same vehicle parameters, physics rate and control
-    interval) one control interval at a time, in place."""
+    """The truth models of N scenarios (one vehicle, physics rate and control interval),
+    advanced one control interval at a time."""
 
-    def __init__(self, engines: list[SimEngine]) -> None:
-        if not engines:
+    def __init__(self, mss: Sequence[Mission], interval_steps: int) -> None:
+        if not mss:
             raise ValueError("a batch needs at least one scenario")
-        e0 = engines[0]
-        for e in engines:
-            if e.mission.vehicle != e0.mission.vehicle:
-                raise ValueError("a batch needs one vehicle: group scenarios by vehicle parameters")
-            if (e.dt_phys, e.interval_steps) != (e0.dt_phys, e0.interval_steps):
-                raise ValueError("a batch needs one physics rate and control interval")
-        self.engines = engines
-        self.n = len(engines)
-        self.plant = _array_dynamics().QuadrotorPlant(e0.mission.vehicle)  # interpreted, over arrays
-        self.scalar = e0.plant  # the single-run plant: clipping and the ground plane
-        self.dt = e0.dt_phys
-        self.steps = e0.interval_steps
-        self.lagless = e0.mission.vehicle.motor_tau <= 0.0
-        self._no_dist = all(not e.mission.disturbances.windows for e in engines)
-        self.X = np.array([e.state.x for e in engines], dtype=float).T.copy()  # (13, N)
-        self.F = np.array([e.state.f for e in engines], dtype=float).T.copy()  # (4, N)
-        self.landed = np.array([e.state.landed for e in engines], dtype=bool)
-        self.k = e0.k  # control intervals done (all scenarios in lockstep)
-        # ρ_i(t) is piecewise constant: it can only change at a window's start or end
-        self._edges = sorted({b for e in engines for w in e.mission.faults.windows for b in (w.start_s, w.end_s)})
-        self._next_edge = 0
-        self._R: tuple[np.ndarray, ...] | None = None
+        A = self.A = arraymode.modules()
+        self.n = len(mss)
+        P = mss[0].vehicle
+        self.plant = A.dynamics.QuadrotorPlant(P)
+        self.dt = 1.0 / mss[0].physics_rate_hz
+        self.steps = interval_steps
+        rest = [PlantState.at_rest(m.start) for m in mss]
+        self.x = [_col([s.x[i] for s in rest]) for i in range(13)]
+        self.f = [_col([s.f[i] for s in rest]) for i in range(4)]
+        self.landed = np.array([s.landed for s in rest])
+        self.faults = padded_faults(A, mss)
+        self.dists = padded_disturbances(A, mss)
+        self.worlds = [World(m.obstacles) for m in mss]
+        self.impacts: list[list[tuple[float, float]]] = [[] for _ in mss]
+        n_ob = max((len(m.obstacles) for m in mss), default=0)
+        self._cyl = []  # (x, y, z_o, r_c²) per obstacle slot; a padding cylinder is never entered
+        for j in range(n_ob):
+            got = [(1e6, 1e6, -INF, 0.0) if j >= len(m.obstacles) else _cylinder(m.obstacles[j]) for m in mss]
+            self._cyl.append(tuple(_col(c) for c in zip(*got)))
+        self._inside = np.zeros(self.n, dtype=bool)  # some World has a cylinder entered
+        self.k = 0  # control intervals done
 
-    def _rho(self, t: float) -> tuple[np.ndarray, ...]:
-        """ρ(t) of every scenario; re-evaluated only when t passed a window's start or end."""
-        i = self._next_edge
-        edges = self._edges
-        if self._R is None or (i < len(edges) and edges[i] <= t):
-            while i < len(edges) and edges[i] <= t:
-                i += 1
-            self._next_edge = i
-            R = np.array([e.mission.faults.rho(t) for e in self.engines], dtype=float).T
-            self._R = (R[0], R[1], R[2], R[3])
-        return self._R
-
-    def _dist(self, t: float):
-        if self._no_dist:
-            return NO_DISTURBANCE
-        ds = [e.mission.disturbances.at(t) for e in self.engines]
-        D = np.array([d.D for d in ds], dtype=float).T
-        Fo = np.array([d.force for d in ds], dtype=float).T
-        To = np.array([d.torque for d in ds], dtype=float).T
-        return SimpleNamespace(D=(D[0], D[1], D[2], D[3]), force=(Fo[0], Fo[1], Fo[2]), torque=(To[0], To[1], To[2]))
-
-    def step(self, thrusts: list[list[float]], active: np.ndarray | None = None) -> list[bool]:
-        """Hold each scenario's motor setpoints (N) for one control interval. Returns, per
-        scenario, whether a command was clipped. `active` masks scenarios that still fly
-        (the others keep their state)."""
-        clipped = [self.scalar.clip(f) for f in thrusts]
-        C = np.array([c for c, _ in clipped], dtype=float).T
-        Cl = [C[0], C[1], C[2], C[3]]
-        X, F, dt, n = self.X, self.F, self.dt, self.steps
-        engines = self.engines
-        # the collision test only where a cylinder is within reach this interval (as the single run)
-        reach = 2.0 * np.sqrt(X[3] * X[3] + X[4] * X[4] + X[5] * X[5]) * (n * dt) + 0.1
-        xs0 = X.T.tolist()
-        rl = reach.tolist()
-        near = [i for i, e in enumerate(engines)
-                if (active is None or active[i]) and e.world.near(xs0[i], rl[i])]  # fmt: skip
-        x_rows = [X[j] for j in range(13)]
-        f_rows = [F[j] for j in range(4)]
-        landed = self.landed
-        k0 = self.k * n
-        for j in range(n):
+    def step(self, thrusts: list) -> np.ndarray:
+        """Hold each scenario's motor setpoints (N, arrays over scenarios) for one control
+        interval (sim_bridge/dynamics.py's advance, over arrays). Returns where a command was clipped."""
+        plant, dt, where = self.plant, self.dt, np.where
+        c, sat = plant.clip(thrusts)
+        x, f, landed = self.x, self.f, self.landed
+        k0 = self.k * self.steps
+        # the collision test only in intervals where some cylinder is within reach (as the single run)
+        reach = 2.0 * np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5]) * (self.steps * dt) + 0.1
+        near = self._inside.copy()
+        for ox, oy, zo, rc2 in self._cyl:
+            dx, dy, r = x[0] - ox, x[1] - oy, np.sqrt(rc2) + reach
+            near |= (x[2] < zo + reach) & (dx * dx + dy * dy < r * r)
+        check = bool(near.any())
+        for j in range(self.steps):
             t = (k0 + j) * dt
-            ks = self.plant._inputs(x_rows, f_rows, Cl, dt, self._rho(t), self._dist(t))
-            xn, fn = self.plant.rk4_free(x_rows, f_rows, Cl, dt, ks[0], ks[1], ks[2], ks[3])
-            Xn = np.array(xn)
-            Fn = np.array(fn) if not self.lagless else C.copy()
-            ground = Xn[2] <= 0.0
-            new_landed = np.zeros(self.n, dtype=bool)
-            idx = np.flatnonzero(ground)
-            if len(idx):  # the ground plane, scalar, only where a step ended at z ≤ 0
-                xs_new, fs_new = Xn[:, idx].T.tolist(), Fn[:, idx].T.tolist()
-                xs_old = np.array(x_rows)[:, idx].T.tolist()
-                out = []
-                for j_, i in enumerate(idx.tolist()):
-                    xi, _, li, impact = self.scalar.ground(xs_new[j_], fs_new[j_], xs_old[j_], bool(landed[i]))
-                    out.append(xi)
-                    new_landed[i] = li
-                    if impact > 0.0:
-                        engines[i].impacts.append((t + dt, impact))
-                Xn[:, idx] = np.array(out).T
-            if active is not None and not active.all():
-                Xn[:, ~active] = np.array(x_rows)[:, ~active]
-                Fn[:, ~active] = np.array(f_rows)[:, ~active]
-                new_landed[~active] = landed[~active]
-            landed = new_landed
-            x_rows = [Xn[r] for r in range(13)]
-            f_rows = [Fn[r] for r in range(4)]
-            for i in near:
-                engines[i].world.check(t + dt, Xn[:, i].tolist())
-        self.X = np.array(x_rows)
-        self.F = np.array(f_rows)
-        self.landed = landed
+            ks = plant._inputs(x, f, c, dt, self.faults.rho(t), self.dists.at(t))
+            xn, fn = plant.rk4_free(x, f, c, dt, ks[0], ks[1], ks[2], ks[3])
+            down = xn[2] <= 0.0
+            if down.any():  # the ground plane where a step ended at z ≤ 0
+                xg, _, lg, impact = plant.ground(xn, fn, x, landed)
+                xn = [where(down, a, b) for a, b in zip(xg, xn)]
+                landed = down & lg
+                for i in np.flatnonzero(down & (impact > 0.0)).tolist():
+                    self.impacts[i].append((t + dt, float(impact[i])))
+            else:
+                landed = np.zeros(self.n, dtype=bool)
+            x, f = xn, fn
+            if check:
+                self._collisions(t + dt, x)
+        self.x, self.f, self.landed = x, f, landed
         self.k += 1
-        xs, fs = self.X.T.tolist(), self.F.T.tolist()
-        for i, e in enumerate(engines):
-            if active is None or active[i]:
-                e.state = PlantState(xs[i], fs[i], bool(landed[i]))
-                e.k += 1
-        return [sat for _, sat in clipped]
+        return np.asarray(sat)
+
+    def _collisions(self, t: float, x: list) -> None:
+        """World.check where a scenario is inside a collision cylinder or just left one."""
+        px, py, pz = x[0], x[1], x[2]
+        hit = self._inside.copy()
+        for ox, oy, zo, rc2 in self._cyl:
+            dx, dy = px - ox, py - oy
+            hit |= (pz < zo) & (dx * dx + dy * dy < rc2)
+        if not hit.any():
+            return
+        for i in np.flatnonzero(hit).tolist():
+            self._inside[i] = self.worlds[i].check(t, (float(px[i]), float(py[i]), float(pz[i])))

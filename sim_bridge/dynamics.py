@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from companion.vehicle import VehicleParams, effectiveness_matrix
+from companion.xmath import both, either, fmax, negate, where
 
 if TYPE_CHECKING:  # typed for the compiled fast path; the import would be circular at run time
     from sim_bridge.faults import DisturbanceSchedule, FaultSchedule
@@ -108,7 +109,7 @@ def disturbance_body_rates(qw: float, qx: float, qy: float, qz: float, D2: float
     A = 2.0 * (qw * qx + qy * qz)
     B = 1.0 - 2.0 * (qx * qx + qy * qy)
     S = 2.0 * (qw * qy - qz * qx)
-    ic = 1.0 / max(math.sqrt(A * A + B * B), 1e-9)
+    ic = 1.0 / fmax(math.sqrt(A * A + B * B), 1e-9)
     return D2 - S * D4, B * ic * D3 + A * D4, -A * ic * D3 + B * D4
 
 
@@ -155,17 +156,13 @@ class QuadrotorPlant:
 
     def clip(self, f_cmd: list[float] | tuple[float, ...]) -> tuple[list[float], bool]:
         """Motor saturation [0, f_max]; NaN commands count as 0. Returns (thrusts, any clipped)."""
-        fmax = self.params.f_max
+        hi = self.params.f_max
         sat = False
         c = []
         for fc in f_cmd:
-            if not fc >= 0.0:  # also catches NaN
-                fc = 0.0
-                sat = True
-            elif fc > fmax:
-                fc = fmax
-                sat = True
-            c.append(fc)
+            low, high = negate(fc >= 0.0), fc > hi  # `not ≥` also catches NaN
+            c.append(where(low, 0.0, where(high, hi, fc)))
+            sat = either(sat, either(low, high))
         return c, sat
 
     def step(
@@ -317,14 +314,12 @@ class QuadrotorPlant:
                was_landed: bool) -> tuple[list[float], list[float], bool, float]:  # fmt: skip
         """The ground plane, for a step that ended at z ≤ 0: no falling through z = 0;
         resting when thrust cannot lift. Returns (state, thrusts, landed, impact speed)."""
-        landed = False
-        impact = 0.0
-        if xn[5] < 0.0 and not was_landed:
-            impact = -xn[5]
-        xn[2] = 0.0
-        if xn[5] <= 0.0:
-            xn[3] = xn[4] = xn[5] = 0.0
-            xn[10] = xn[11] = xn[12] = 0.0
-            xn[6:10] = x[6:10]  # ground contact holds the attitude
-            landed = True
-        return xn, fn, landed, impact
+        impact = where(both(xn[5] < 0.0, negate(was_landed)), -xn[5], 0.0)
+        rest = xn[5] <= 0.0
+        out = [
+            xn[0], xn[1], 0.0, where(rest, 0.0, xn[3]), where(rest, 0.0, xn[4]), where(rest, 0.0, xn[5]),
+            # ground contact holds the attitude
+            where(rest, x[6], xn[6]), where(rest, x[7], xn[7]), where(rest, x[8], xn[8]), where(rest, x[9], xn[9]),
+            where(rest, 0.0, xn[10]), where(rest, 0.0, xn[11]), where(rest, 0.0, xn[12]),
+        ]  # fmt: skip
+        return out, fn, rest, impact

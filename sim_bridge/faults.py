@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.xmath import anyof, both, either, where
 from sim_bridge.dynamics import NO_DISTURBANCE, Disturbance
 
 NO_FAULT = (1.0, 1.0, 1.0, 1.0)
@@ -25,11 +26,12 @@ class FaultSchedule:
 
     def rho(self, t: float) -> tuple[float, float, float, float]:
         """ρ(t): the last window containing t wins; 1 outside every window."""
-        out = NO_FAULT
+        r0 = r1 = r2 = r3 = 1.0
         for w in self.windows:
-            if w.start_s <= t < w.end_s:
-                out = w.rho
-        return out
+            on = both(w.start_s <= t, t < w.end_s)
+            rho = w.rho
+            r0, r1, r2, r3 = where(on, rho[0], r0), where(on, rho[1], r1), where(on, rho[2], r2), where(on, rho[3], r3)
+        return (r0, r1, r2, r3)
 
 
 @dataclass(frozen=True)
@@ -54,20 +56,17 @@ class DisturbanceSchedule:
     windows: tuple[DisturbanceWindow, ...] = ()
 
     def at(self, t: float) -> Disturbance:
-        if not self.windows:
-            return NO_DISTURBANCE
-        hits = [w for w in self.windows if w.start_s <= t < w.end_s]
-        if not hits:
-            return NO_DISTURBANCE
-        if len(hits) == 1 and hits[0].kind == "paper" and not hits[0].bias:  # the paper's case, kept cheap
-            w = hits[0]
-            sn = math.sin(w.omega_rad_s * t + w.phase_rad)
-            a = w.amplitude
-            return Disturbance((a[0] * sn, a[1] * sn, a[2] * sn, a[3] * sn))
+        hit = False
         acc = {"paper": [0.0] * 4, "force": [0.0] * 3, "torque": [0.0] * 3}
-        for wi in hits:
-            s = math.sin(wi.omega_rad_s * t + wi.phase_rad)
-            tgt = acc[wi.kind]
-            for i, ai in enumerate(wi.amplitude):
-                tgt[i] += ai * s + (wi.bias[i] if wi.bias else 0.0)
+        for w in self.windows:
+            on = both(w.start_s <= t, t < w.end_s)
+            if not anyof(on):
+                continue
+            hit = either(hit, on)
+            s = math.sin(w.omega_rad_s * t + w.phase_rad)
+            tgt = acc[w.kind]
+            for i, ai in enumerate(w.amplitude):
+                tgt[i] = where(on, tgt[i] + (ai * s + (w.bias[i] if w.bias else 0.0)), tgt[i])
+        if not anyof(hit):
+            return NO_DISTURBANCE
         return Disturbance(tuple(acc["paper"]), tuple(acc["force"]), tuple(acc["torque"]))  # type: ignore[arg-type]

@@ -48,12 +48,17 @@ class NoisySensor:
         self._state = [0.0] * 12
         self._first = True
 
-    def _next(self) -> list[float]:
+    def _white(self) -> list[float]:
+        """The next 12 standard normal draws (the batch simulator gives each scenario's own)."""
         if self._i >= len(self._buf):
             self._buf = self.rng.standard_normal((self.block, 12)).tolist()
             self._i = 0
         w = self._buf[self._i]
         self._i += 1
+        return w
+
+    def _next(self) -> list[float]:
+        w = self._white()
         st = self._state
         if self._first:  # start in the stationary distribution
             sig = [b / math.sqrt(1.0 - a * a) for a, b in zip(self._a, self._b)]

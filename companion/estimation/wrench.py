@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 from companion.vehicle import VehicleParams, effectiveness_matrix, invert4
+from companion.xmath import anyof, both, clamp, either, fmin, negate, where, wherei
 
 
 @dataclass(frozen=True)
@@ -97,23 +98,21 @@ class WrenchEstimator:
         e0, e1, e2 = al * (w[0] - wf[0]), al * (w[1] - wf[1]), al * (w[2] - wf[2])
         idt = self._idt
         ax, ay, az, dp, dq, dr = d0 * idt, d1 * idt, d2 * idt, e0 * idt, e1 * idt, e2 * idt
-        vf[0] += d0
-        vf[1] += d1
-        vf[2] += d2
-        wf[0] += e0
-        wf[1] += e1
-        wf[2] += e2
-        ff[0] += al * (fm[0] - ff[0])
-        ff[1] += al * (fm[1] - ff[1])
-        ff[2] += al * (fm[2] - ff[2])
-        ff[3] += al * (fm[3] - ff[3])
-        # frozen on the ground and at low thrust (clipped commands are still known thrusts)
-        G_ok = height > G.min_height_m and min(ff) > G.min_thrust_frac * self.hover
-        if not G_ok:
-            self._holdoff = G.holdoff_ticks
-            return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
-        if self._holdoff > 0:  # the filters settle on the new regime first
-            self._holdoff -= 1
+        # new values, not in place: over arrays of scenarios the lists share the state's arrays
+        vf[0], vf[1], vf[2] = vf[0] + d0, vf[1] + d1, vf[2] + d2
+        wf[0], wf[1], wf[2] = wf[0] + e0, wf[1] + e1, wf[2] + e2
+        ff[0] = ff[0] + al * (fm[0] - ff[0])
+        ff[1] = ff[1] + al * (fm[1] - ff[1])
+        ff[2] = ff[2] + al * (fm[2] - ff[2])
+        ff[3] = ff[3] + al * (fm[3] - ff[3])
+        # frozen on the ground and at low thrust (clipped commands are still known thrusts),
+        # then held off while the filters settle on the new regime
+        f_low = fmin(fmin(fmin(ff[0], ff[1]), ff[2]), ff[3])
+        ok = both(height > G.min_height_m, f_low > G.min_thrust_frac * self.hover)
+        held = both(ok, self._holdoff > 0)
+        self._holdoff = wherei(negate(ok), G.holdoff_ticks, wherei(held, self._holdoff - 1, self._holdoff))
+        live = both(ok, negate(held))
+        if not anyof(live):
             return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
         qw, qx, qy, qz = q
         e3x, e3y, e3z = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
@@ -130,23 +129,22 @@ class WrenchEstimator:
         beta, jump2, nei, jmin, ra, rf = G.jump_beta, self._jump2, self._n_eff_inv, G.jump_min, G.r_alpha, G.r_floor
         for i in range(4):
             row = Li[i]
-            z = (row[0] * u + row[1] * tx + row[2] * ty + row[3] * tz) / ff[i]
+            z = (row[0] * u + row[1] * tx + row[2] * ty + row[3] * tz) / where(live, ff[i], 1.0)
             # scalar Kalman filter, ρ a random walk
             pv = var[i] + dtq
             innov = z - rho[i]
             # a step (a fault's onset or end) shows as innovations that agree in sign: their
             # running mean beyond 5σ of what noise gives (and above jump_min) re-opens the variance
-            mi = mean[i] = mean[i] + beta * (innov - mean[i])
+            mi = mean[i] + beta * (innov - mean[i])
             r_i = rr[i]
-            if mi * mi > jump2 * (r_i * nei + pv) and (mi > jmin or mi < -jmin):
-                pv = pv if pv > mi * mi else mi * mi
-                mean[i] = 0.0
-            else:
-                r_i = r_i + ra * (innov * innov - r_i)
-                rr[i] = r_i = r_i if r_i > rf else rf
+            jump = both(mi * mi > jump2 * (r_i * nei + pv), either(mi > jmin, mi < -jmin))
+            pv = where(jump, where(pv > mi * mi, pv, mi * mi), pv)
+            r_n = r_i + ra * (innov * innov - r_i)
+            r_i = where(jump, r_i, where(r_n > rf, r_n, rf))
             k = pv / (pv + r_i)
-            r = rho[i] + k * innov
-            rho[i] = 0.0 if r < 0.0 else 1.0 if r > 1.0 else r
-            var[i] = (1.0 - k) * pv
+            mean[i] = where(live, where(jump, 0.0, mi), mean[i])
+            rr[i] = where(live, r_i, rr[i])
+            rho[i] = where(live, clamp(rho[i] + k * innov, 0.0, 1.0), rho[i])
+            var[i] = where(live, (1.0 - k) * pv, var[i])
         sq = math.sqrt
-        return WrenchEstimate(rho[:], [sq(var[0]), sq(var[1]), sq(var[2]), sq(var[3])], True)
+        return WrenchEstimate(rho[:], [sq(var[0]), sq(var[1]), sq(var[2]), sq(var[3])], live)

@@ -1,6 +1,8 @@
-"""The batch runner: N missions flown together, their plants stepped as arrays over
-scenarios (sim_bridge/batch.py), each companion its own Controller. Gives each
-mission's RunResult, the same as run_mission's for it (tests/test_batch.py)."""
+"""The batch runner: N missions flown together, the whole closed loop — sensors, wire
+rounding, target, controller, plant — stepped as arrays over scenarios. Each stage is the
+single-run source executed over arrays (companion/arraymode.py); only event bookkeeping
+(trap flags, the fault monitor, collisions) is per scenario. Gives each mission's
+RunResult, the same as run_mission's for it (tests/test_batch.py)."""
 
 from __future__ import annotations
 
@@ -9,10 +11,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from companion.fault_monitor import FaultMonitor
 from companion.mission.model import Mission
-from companion.mission.runner import Flight, RunResult
-from sim_bridge.batch import BatchPlant
-from sim_bridge.engine import SimEngine
+from companion.mission.runner import LOG_COLUMNS, RunLog, RunResult
+from sim_bridge.batch import BatchPlant, padded_obstacles
+
+N_COLUMNS = sum(n for _, n in LOG_COLUMNS)
 
 
 def batch_key(ms: Mission) -> tuple:
@@ -20,34 +24,152 @@ def batch_key(ms: Mission) -> tuple:
     return (ms.vehicle, ms.physics_rate_hz, ms.controller.ftc_rate_hz)
 
 
+def lockstep_key(ms: Mission) -> tuple:
+    """What must be equal for missions to fly in one array (within a batch_key): the
+    controller's configuration, the noise model and the duration."""
+    return (*batch_key(ms), ms.controller, ms.noise, ms.duration_s)
+
+
 def run_batch(
     missions: Sequence[Mission],
     variant: str = "improved",
     progress: Callable[[int, int], None] | None = None,
 ) -> list[RunResult]:
-    """Fly every mission with `variant`; progress(tick, ticks) about once a simulated second.
-    Missions may differ in everything but batch_key; a mission that ends early keeps its
-    state while the others fly on."""
+    """Fly every mission with `variant`; progress(ticks done, ticks) about once a simulated
+    second. Missions may differ in everything but batch_key (start, target path, obstacles,
+    faults, disturbances, seed; duration and gains split them into separate arrays)."""
     mss = [m.variant(variant) for m in missions]
     if len({batch_key(m) for m in mss}) > 1:
         raise ValueError("run_batch: missions differ in vehicle, physics rate or control rate; group them by batch_key")
-    flights = [Flight(m, SimEngine.for_rate(m, m.controller.ftc_rate_hz)) for m in mss]
-    plant = BatchPlant([f.sim for f in flights])
-    ticks = np.array([f.n_ticks for f in flights])
-    n_max = int(ticks.max())
-    every = max(1, int(round(mss[0].controller.ftc_rate_hz)))
+    if mss and mss[0].vehicle.thrust_curve_k != 0.0:
+        raise ValueError("run_batch: the batch simulator flies linear thrust curves only (thrust_curve_k = 0)")
+    groups: dict[tuple, list[int]] = {}
+    for i, m in enumerate(mss):
+        groups.setdefault(lockstep_key(m), []).append(i)
+    out: list[RunResult | None] = [None] * len(mss)
+    for idx in groups.values():
+        for i, r in zip(idx, _fly([mss[i] for i in idx], variant, progress)):
+            out[i] = r
+    return out  # type: ignore[return-value]
+
+
+def _fly(mss: list[Mission], variant: str, progress) -> list[RunResult]:
+    from companion import arraymode
+
+    A = arraymode.modules()
+    ms0, n = mss[0], len(mss)
+    P, C = ms0.vehicle, ms0.controller
+    steps = max(1, int(round(ms0.physics_rate_hz / C.ftc_rate_hz)))
+    interval_us = int(round(steps * 1e6 / ms0.physics_rate_hz))
+    n_ticks = int(round(ms0.duration_s * 1e6 / interval_us)) + 1
+    plant = BatchPlant(mss, steps)
+    ctrl = A.controller.Controller(P, C, padded_obstacles(A, mss))
+    sensor = _BatchSensor(A, ms0.noise, [m.seed for m in mss], steps * plant.dt, n_ticks)
+    target = _padded_target(A, mss)
+    faults = plant.faults
+    monitors = [FaultMonitor() for _ in mss]
+    watching = np.zeros(n, dtype=bool)  # a monitor with a pending or reported fault
+    events: list[list[tuple[float, str]]] = [[] for _ in mss]
+    trapped_prev = np.zeros(n, dtype=bool)
+    # one contiguous block per tick; a scenario's log is a (strided) view of its column
+    log = np.empty((n_ticks, N_COLUMNS, n))
+    VS = A.state.VehicleState
+    every = max(1, int(round(C.ftc_rate_hz)))
     t_wall0 = time.perf_counter()
-    walls = [0.0] * len(flights)
-    for k in range(n_max):
-        active = ticks > k  # this tick is flown
-        cmds = [f.control() if a else [0.0, 0.0, 0.0, 0.0] for f, a in zip(flights, active)]
-        stepping = ticks - 1 > k  # and the plant moves after it
-        sats = plant.step(cmds, stepping) if stepping.any() else [False] * len(flights)
-        for i, f in enumerate(flights):
-            if active[i]:
-                f.record(sats[i] if stepping[i] else False)
-                if not stepping[i]:
-                    walls[i] = time.perf_counter() - t_wall0
-        if progress is not None and k % every == 0:
-            progress(k, n_max)
-    return [f.result(variant, w) for f, w in zip(flights, walls)]
+    with np.errstate(all="ignore"):  # the side of a where() not taken may divide by zero
+        for k in range(n_ticks):
+            us = k * interval_us
+            x = plant.x
+            truth = VS(us * 1e-6, (x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8], x[9]),
+                       (x[10], x[11], x[12]))  # fmt: skip
+            st = A.wire.decode_state(A.wire.encode_state(sensor.measure(truth), us))
+            t = st.t
+            tgt = target.at(t)
+            t0 = time.perf_counter()
+            step = ctrl.update(st, tgt)
+            tick_s = (time.perf_counter() - t0) / n
+            f_cmd = A.wire.decode_commands(A.wire.encode_commands(step.f, P), P)
+            trapped = np.broadcast_to(np.asarray(step.ref.trapped, dtype=bool), (n,))
+            for i in np.flatnonzero(trapped != trapped_prev).tolist():
+                events[i].append((t, "trap detected" if trapped[i] else "trap left"))
+            trapped_prev = trapped.copy()
+            watching = _monitor(monitors, watching, events, t, step.wrench, n)
+            rho = faults.rho(t)
+            sat = plant.step(f_cmd) if k < n_ticks - 1 else False
+            row = A.runner.log_row(t, truth, step, tgt, rho, f_cmd, plant.f, sat, tick_s)
+            log_k = log[k]
+            for j, v in enumerate(row):
+                log_k[j] = v
+            if progress is not None and k % every == 0:
+                progress(k, n_ticks)
+    wall = (time.perf_counter() - t_wall0) / n
+    reanchors = np.broadcast_to(np.asarray(ctrl.ref.reanchor_count), (n,))
+    out = []
+    for i, m in enumerate(mss):
+        world = plant.worlds[i]
+        ev = events[i] + [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in world.collisions]
+        ev.sort()
+        out.append(RunResult(m, variant, RunLog(log[:, :, i]), list(world.collisions),
+                             plant.impacts[i], wall, int(reanchors[i]), True, ev))  # fmt: skip
+    return out
+
+
+def _monitor(monitors: list[FaultMonitor], watching: np.ndarray, events, t: float, we, n: int) -> np.ndarray:
+    """The fault monitor, run for the scenarios where it has something to do (its own
+    cheap exit covers the rest: no fault pending or reported and every ρ̂ above threshold)."""
+    R = np.array(np.broadcast_arrays(*we.rho, np.zeros(n)))[:4]
+    low = R.min(axis=0) < monitors[0].threshold
+    todo = np.flatnonzero(low | watching)
+    if not len(todo):
+        return watching
+    S = np.array(np.broadcast_arrays(*we.sd, np.zeros(n)))[:4]
+    for i in todo.tolist():
+        mon = monitors[i]
+        for _, _, text in mon.update(t, R[:, i].tolist(), S[:, i].tolist()):
+            events[i].append((t, text))
+        watching[i] = bool(mon.faulty or mon._since)
+    return watching
+
+
+class _BatchSensor:
+    """sim_bridge/sensors.py's NoisySensor over arrays, each scenario drawing from its own
+    seeded generator in the single run's block order."""
+
+    def __init__(self, A, model, seeds: list[int], dt: float, n_draws: int) -> None:
+        cls = A.sensors.NoisySensor
+        self.s = s = cls(model, 0, dt)
+        self.rngs = [np.random.default_rng(seed) for seed in seeds]
+        self.block = s.block
+        self._left = n_draws  # draws still to come: the last block is drawn only as far as it is used
+        self._buf = np.empty((len(seeds), 0, 12))
+        self._i = 0
+        s._white = self._white  # the only difference: where the white noise comes from
+
+    def _white(self) -> list:
+        if self._i >= self._buf.shape[1]:  # each scenario's next block, as its single run draws it
+            rows = max(1, min(self.block, self._left))
+            self._buf = np.empty((len(self.rngs), rows, 12))
+            for r, b in zip(self.rngs, self._buf):
+                r.standard_normal(out=b)  # the same values as the single run's first `rows` rows
+            self._left -= rows
+            self._i = 0
+        w = np.ascontiguousarray(self._buf[:, self._i, :].T)
+        self._i += 1
+        return list(w)
+
+    def measure(self, truth):
+        return self.s.measure(truth)
+
+
+def _padded_target(A, mss: list[Mission]):
+    """One TargetPath over arrays: segment slot j holds each path's j-th segment (padding
+    after a path's last, open-ended segment is never reached)."""
+    n_seg = max(len(m.target.segments) for m in mss)
+    segs = []
+    for j in range(n_seg):
+        got = [m.target.segments[j] if j < len(m.target.segments) else None for m in mss]
+        vx = np.array([s.velocity[0] if s else 0.0 for s in got])
+        vy = np.array([s.velocity[1] if s else 0.0 for s in got])
+        segs.append(A.target.Segment(np.array([s.until_s if s else np.inf for s in got]), (vx, vy)))
+    start = (np.array([m.target.start[0] for m in mss]), np.array([m.target.start[1] for m in mss]))
+    return A.target.TargetPath(start, np.array([m.target.height_m for m in mss]), tuple(segs))

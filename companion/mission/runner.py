@@ -156,14 +156,15 @@ def run_mission(
 
 def log_row(t, truth: VehicleState | None, step, target, rho, f_cmd, f_act, plant_sat: bool, tick_s: float) -> tuple:
     """One row of the per-tick log, in LOG_COLUMNS order. Without the truth (the companion's
-    side of a MAVLink run) its columns are zeros, filled from the simulator's log later."""
+    side of a MAVLink run) its columns are zeros, filled from the simulator's log later.
+    Over arrays (the batch runner) each entry is a column over scenarios."""
     out = step.ftc
     tp = (truth.p, truth.v, quat_to_euler(truth.q)) if truth is not None else _NO_TRUTH
     return (
         t, *tp[0], *tp[1], *tp[2], *step.ref.p_d, *target.p, *out.z4, *out.e, *rho,
         *out.rho_hat, *step.wrench.rho, *step.wrench.sd, *out.dbar_hat, *f_cmd, *f_act,
-        float(out.alloc.saturated), float(plant_sat),
-        float(step.ref.trapped), out.V2, tick_s,
+        out.alloc.saturated * 1.0, plant_sat * 1.0,
+        step.ref.trapped * 1.0, out.V2, tick_s,
     )  # fmt: skip
 
 

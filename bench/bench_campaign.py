@@ -45,11 +45,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--batch", type=int, default=250, help="scenarios per batch (default 250)")
+    ap.add_argument("--batch", type=int, default=500, help="scenarios per batch (default 500: the 1,000 runs as one "
+                    "array per core)")
+    ap.add_argument("--batch-only", action="store_true", help="skip the one-by-one pass (no ratio)")
     ap.add_argument("--json", metavar="PATH")
     a = ap.parse_args()
     specs = specs_for(load_sweep(SWEEP), a.runs, ("improved",))
     wb, rows_b = fly(specs, batch_executor(a.batch, a.workers), f"batch of {a.batch}")
+    if a.batch_only:
+        print(f"{a.runs} runs × 40 s (improved), {a.workers} workers, batches of {a.batch}: {wb:.1f} s wall "
+              f"({a.runs * 40.0 / wb:.0f}× real time; target ≤ 60 s for 1,000); successes: "
+              f"{sum(r['success'] for r in rows_b)}/{a.runs}")  # fmt: skip
+        return
     wo, rows_o = fly(specs, pool_executor(a.workers), "one by one")
 
     def key(rows):

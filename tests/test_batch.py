@@ -58,3 +58,37 @@ def test_a_batch_refuses_missions_it_cannot_step_together():
     b = load_mission(MISSIONS / "paper-realistic.toml")
     with pytest.raises(ValueError, match="batch_key"):
         run_batch([a, b])
+
+
+def test_campaign_scenarios_fly_bit_for_bit_like_single_runs():
+    """Six scenarios of the acceptance sweep flown as one array (improved variant: obstacle
+    fields of 2–7 cylinders with a trap pair, one to three target segments, a motor fault,
+    the paper's disturbance in some): the same logs bit for bit, events, impacts and
+    collisions included. The runs exercise the branches: a trap and fault reports."""
+    from companion.campaign.runner import specs_for
+    from companion.campaign.sweep import load_sweep
+
+    sw = load_sweep(ROOT / "configs" / "campaigns" / "random-faults-1000.toml")
+    specs = [s for s in specs_for(sw, 11, ("improved",)) if s.run in (0, 2, 4, 5, 7, 10)]
+    mss = [replace(s.mission(), duration_s=10.0) for s in specs]
+    batch = run_batch(mss)
+    seen = []
+    for m, b in zip(mss, batch):
+        one = run_mission(m)
+        for c in (c for c in one.log.slices if c != "tick_s"):  # tick_s: wall time
+            assert np.array_equal(one.log[c], b.log[c]), c
+        assert one.events == b.events and one.ground_impacts == b.ground_impacts and one.reanchors == b.reanchors
+        assert [(c.t, c.obstacle, c.position) for c in one.collisions] == [(c.t, c.obstacle, c.position)
+                                                                           for c in b.collisions]  # fmt: skip
+        seen += [text for _, text in one.events]
+    assert "trap detected" in seen and any(text.startswith("motor ") for text in seen)
+
+
+def test_a_batch_keeps_only_the_log_columns_asked_for():
+    ms = replace(load_mission(MISSIONS / "paper.toml"), duration_s=1.0)
+    (full,) = run_batch([ms])
+    (part,) = run_batch([ms], columns=("t", "rho_hat"))
+    assert part.log.data.shape == (len(full.log.data), 5)
+    assert np.array_equal(part.log["rho_hat"], full.log["rho_hat"]) and np.array_equal(part.log["t"], full.log["t"])
+    with pytest.raises(KeyError, match="'p' was not recorded"):
+        part.log["p"]

@@ -22,6 +22,10 @@ GROUND_M = 1.0  # a failed run that ends below this height came down
 TOP_BAND_M = 1.0  # a collision this close below an obstacle's top while descending: from above
 DESCENT_MPS = 0.5
 
+# The log columns campaign_row reads (here and through compute_metrics): all a batch keeps.
+LOG_COLUMNS_USED = ("t", "p", "v", "p_d", "p_target", "z4", "rho", "rho_hat", "rho_w", "rho_sd", "ctrl_saturated",
+                    "plant_saturated", "trapped", "tick_s")  # fmt: skip
+
 FAILURE_CLASSES = ("collision: trap", "collision: top", "collision: side", "ground", "stall", "final error")
 
 # (column, type) in the order rows are written; None in a float column: not applicable

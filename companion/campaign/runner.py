@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.campaign.outcome import COLUMNS, CRITERIA, campaign_row, format_value, parse_value
+from companion.campaign.outcome import COLUMNS, CRITERIA, LOG_COLUMNS_USED, campaign_row, format_value, parse_value
 from companion.campaign.plain import from_plain, to_plain
 from companion.campaign.sweep import Sweep, build_mission, draw_scenario
 from companion.mission.model import Mission
@@ -168,7 +168,7 @@ def execute_batch(specs: Sequence[RunSpec]) -> list[dict[str, Any]]:
     batch_runner.py) and return their rows, in order."""
     from companion.mission.batch_runner import run_batch
 
-    results = run_batch([s.mission() for s in specs], specs[0].variant)
+    results = run_batch([s.mission() for s in specs], specs[0].variant, columns=LOG_COLUMNS_USED)
     return [campaign_row(r, campaign=s.campaign, run=s.run, seed=s.scenario["seed"], scenario=s.scenario_json)
             for s, r in zip(specs, results)]  # fmt: skip
 

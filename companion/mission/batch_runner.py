@@ -13,10 +13,8 @@ import numpy as np
 
 from companion.fault_monitor import FaultMonitor
 from companion.mission.model import Mission
-from companion.mission.runner import LOG_COLUMNS, RunLog, RunResult
+from companion.mission.runner import LOG_COLUMNS, RunLog, RunResult, column_slices
 from sim_bridge.batch import BatchPlant, padded_obstacles
-
-N_COLUMNS = sum(n for _, n in LOG_COLUMNS)
 
 
 def batch_key(ms: Mission) -> tuple:
@@ -34,10 +32,13 @@ def run_batch(
     missions: Sequence[Mission],
     variant: str = "improved",
     progress: Callable[[int, int], None] | None = None,
+    columns: tuple[str, ...] | None = None,
 ) -> list[RunResult]:
     """Fly every mission with `variant`; progress(ticks done, ticks) about once a simulated
     second. Missions may differ in everything but batch_key (start, target path, obstacles,
-    faults, disturbances, seed; duration and gains split them into separate arrays)."""
+    faults, disturbances, seed; duration and gains split them into separate arrays).
+    `columns` names the log columns to keep (default all): a log is ~5 MB per 40 s run, and
+    fresh memory costs time to map."""
     mss = [m.variant(variant) for m in missions]
     if len({batch_key(m) for m in mss}) > 1:
         raise ValueError("run_batch: missions differ in vehicle, physics rate or control rate; group them by batch_key")
@@ -48,12 +49,12 @@ def run_batch(
         groups.setdefault(lockstep_key(m), []).append(i)
     out: list[RunResult | None] = [None] * len(mss)
     for idx in groups.values():
-        for i, r in zip(idx, _fly([mss[i] for i in idx], variant, progress)):
+        for i, r in zip(idx, _fly([mss[i] for i in idx], variant, progress, columns)):
             out[i] = r
     return out  # type: ignore[return-value]
 
 
-def _fly(mss: list[Mission], variant: str, progress) -> list[RunResult]:
+def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | None) -> list[RunResult]:
     from companion import arraymode
 
     A = arraymode.modules()
@@ -72,7 +73,10 @@ def _fly(mss: list[Mission], variant: str, progress) -> list[RunResult]:
     events: list[list[tuple[float, str]]] = [[] for _ in mss]
     trapped_prev = np.zeros(n, dtype=bool)
     # one contiguous block per tick; a scenario's log is a (strided) view of its column
-    log = np.empty((n_ticks, N_COLUMNS, n))
+    slices = column_slices(columns)
+    flat = [name for name, w in LOG_COLUMNS for _ in range(w)]
+    keep = [j for j, name in enumerate(flat) if name in slices]  # entries of log_row's row kept
+    log = np.empty((n_ticks, len(keep), n))
     VS = A.state.VehicleState
     every = max(1, int(round(C.ftc_rate_hz)))
     t_wall0 = time.perf_counter()
@@ -98,8 +102,8 @@ def _fly(mss: list[Mission], variant: str, progress) -> list[RunResult]:
             sat = plant.step(f_cmd) if k < n_ticks - 1 else False
             row = A.runner.log_row(t, truth, step, tgt, rho, f_cmd, plant.f, sat, tick_s)
             log_k = log[k]
-            for j, v in enumerate(row):
-                log_k[j] = v
+            for c, j in enumerate(keep):
+                log_k[c] = row[j]
             if progress is not None and k % every == 0:
                 progress(k, n_ticks)
     wall = (time.perf_counter() - t_wall0) / n
@@ -109,7 +113,7 @@ def _fly(mss: list[Mission], variant: str, progress) -> list[RunResult]:
         world = plant.worlds[i]
         ev = events[i] + [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in world.collisions]
         ev.sort()
-        out.append(RunResult(m, variant, RunLog(log[:, :, i]), list(world.collisions),
+        out.append(RunResult(m, variant, RunLog(log[:, :, i], slices), list(world.collisions),
                              plant.impacts[i], wall, int(reanchors[i]), True, ev))  # fmt: skip
     return out
 

@@ -43,23 +43,30 @@ LOG_COLUMNS: tuple[tuple[str, int], ...] = (
 )
 
 
-def _slices() -> dict[str, slice]:
+def column_slices(names: tuple[str, ...] | None = None) -> dict[str, slice]:
+    """Where each log column lies in a row holding `names` (default: all of LOG_COLUMNS), in
+    LOG_COLUMNS order."""
     out, i = {}, 0
     for name, n in LOG_COLUMNS:
-        out[name] = slice(i, i + n)
-        i += n
+        if names is None or name in names:
+            out[name] = slice(i, i + n)
+            i += n
     return out
 
 
-SLICES = _slices()
+SLICES = column_slices()
 
 
 @dataclass
 class RunLog:
-    data: np.ndarray  # (ticks, columns) per LOG_COLUMNS
+    data: np.ndarray  # (ticks, columns) per LOG_COLUMNS, or the subset `slices` names
+    slices: dict[str, slice] = field(default_factory=lambda: SLICES)
 
     def __getitem__(self, name: str) -> np.ndarray:
-        a = self.data[:, SLICES[name]]
+        try:
+            a = self.data[:, self.slices[name]]
+        except KeyError:
+            raise KeyError(f"log column {name!r} was not recorded (this log has {', '.join(self.slices)})") from None
         return a[:, 0] if a.shape[1] == 1 else a
 
 

@@ -8,7 +8,8 @@ Row groups, in order (`--only NAME...` picks some):
   estimator  wrench estimator update, µs (target ≤ 20 µs, issue 7)        bench_core
   mission    in-process paper mission, real-time factor (target ≥ 100×)  bench_core
   fastpath   the same, interpreted (APF_PURE=1) beside compiled: the speed-up
-  batch      the batch simulator against the same missions one by one
+  batch      the batch simulator against the same scenarios one by one (one process)
+  campaign   1,000 × 40 s campaign on 2 workers, batch (target ≤ 60 s) and one by one
   udp        UDP lockstep paper mission, real-time factor (target ≥ 30×) bench_link
   replay     replay msg/s against pymavlink's raw read (target ≥ 0.80)    bench_replay
   rotorpy    hover-and-circle at 100 Hz and 1 kHz, ours and rotorpy's RTF bench_rotorpy
@@ -40,6 +41,7 @@ from pathlib import Path
 # the sibling bench modules, and the checkout itself (the tree being measured, with whatever it has built)
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
 
+import bench_campaign  # noqa: E402
 import bench_core  # noqa: E402
 import bench_link  # noqa: E402
 import bench_replay  # noqa: E402
@@ -176,16 +178,19 @@ def _fastpath(ctx: Context) -> list[Row]:
 
 @group("batch")
 def _batch(ctx: Context) -> list[Row]:
-    """The batch simulator against the same missions flown one by one (one process)."""
+    """The batch simulator against the same scenarios flown one by one (one process):
+    acceptance-sweep scenarios, improved variant."""
     from dataclasses import replace
 
+    from companion.campaign.runner import specs_for
+    from companion.campaign.sweep import load_sweep
     from companion.mission.batch_runner import run_batch
     from companion.mission.runner import run_mission
 
-    n, dur = (16, 2.0) if ctx.quick else (200, 10.0)
-    ms = ctx.paper
-    mss = [replace(ms, duration_s=dur, start=(0.02 * i, 0.0, 0.0)) for i in range(n)]
-    ctx.progress(f"batch simulator: {n} paper scenarios × {dur:g} s together, then one by one")
+    n, dur = (16, 2.0) if ctx.quick else (500, 8.0)
+    specs = specs_for(load_sweep(bench_campaign.SWEEP), n, ("improved",))
+    mss = [replace(s.mission(), duration_s=dur) for s in specs]
+    ctx.progress(f"batch simulator: {n} sweep scenarios × {dur:g} s as one array, then one by one")
     t0 = time.perf_counter()
     run_batch(mss)
     tb = time.perf_counter() - t0
@@ -195,9 +200,33 @@ def _batch(ctx: Context) -> list[Row]:
     to = time.perf_counter() - t0
     sim = n * dur
     return [
-        Row("batch_rtf", f"batch of {n} scenarios", "×", sim / tb, note=f"{tb:.1f} s wall for {sim:.0f} sim-s"),
+        Row("batch_rtf", f"batch of {n} scenarios (one process)", "×", sim / tb,
+            note=f"{tb:.1f} s wall for {sim:.0f} sim-s"),
         Row("one_by_one_rtf", "  the same one by one", "×", sim / to, note=f"{to:.1f} s wall"),
         Row("batch_vs_one_by_one", "  batch / one by one", "", to / tb),
+    ]  # fmt: skip
+
+
+@group("campaign")
+def _campaign(ctx: Context) -> list[Row]:
+    """Issue 6's acceptance campaign: 1,000 × 40 s (improved) on 2 workers with the batch
+    simulator (target ≤ 60 s), and one by one for the ratio; the rows must be the same."""
+    from companion.campaign.runner import batch_executor, pool_executor, specs_for
+    from companion.campaign.sweep import load_sweep
+
+    runs = 40 if ctx.quick else 1000
+    specs = specs_for(load_sweep(bench_campaign.SWEEP), runs, ("improved",))
+    ctx.progress(f"campaign: {runs} runs × 40 s, batch simulator (2 arrays of {runs // 2}), then one by one")
+    wb, rows_b = bench_campaign.fly(specs, batch_executor((runs + 1) // 2, 2), "batch")
+    wo, rows_o = bench_campaign.fly(specs, pool_executor(2), "one by one")
+    same = bench_campaign.row_key(rows_b) == bench_campaign.row_key(rows_o)
+    ok = sum(r["success"] for r in rows_b)
+    note = f"2 workers; {ok}/{runs} succeed; same rows as one by one: {same}"
+    return [
+        at_most("campaign_batch_wall_s", f"{runs} × 40 s campaign, batch simulator", "s", [wb],
+                60.0 if runs == 1000 else None, note=note),  # the target is for 1,000 runs
+        Row("campaign_one_by_one_wall_s", "  the same one by one", "s", wo, note="2 workers"),
+        Row("campaign_one_by_one_vs_batch", "  one by one / batch", "", wo / wb),
     ]  # fmt: skip
 
 

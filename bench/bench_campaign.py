@@ -41,6 +41,11 @@ def fly(specs, executor, label: str) -> tuple[float, list[dict]]:
     return time.perf_counter() - t0, got.rows
 
 
+def row_key(rows: list[dict]) -> list[tuple]:
+    """The rows without their wall times, in run order: equal for equal campaigns."""
+    return sorted(tuple(r[c] for c in COLUMNS if c != "wall_s") for r in rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=1000)
@@ -59,10 +64,7 @@ def main() -> None:
         return
     wo, rows_o = fly(specs, pool_executor(a.workers), "one by one")
 
-    def key(rows):
-        return sorted(tuple(r[c] for c in COLUMNS if c != "wall_s") for r in rows)
-
-    same = key(rows_b) == key(rows_o)
+    same = row_key(rows_b) == row_key(rows_o)
     ok = sum(r["success"] for r in rows_o)
     print(f"{a.runs} runs × 40 s (improved), {a.workers} workers:")
     print(f"  batch simulator   {wb:7.1f} s wall  ({a.runs * 40.0 / wb:6.0f}× real time; target ≤ 60 s for 1,000)")

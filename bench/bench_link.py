@@ -1,6 +1,6 @@
 """MAVLink lockstep benchmark: the 40 s paper mission with sim-bridge as a subprocess on
 loopback UDP and the companion in direct mode; median real-time factor over repeats and
-where the time goes per control interval (issue #3 target: ≥ 20× real time).
+where the time goes per control interval (target: ≥ 30× real time, issue 6; 20× in issue 3).
 
 Two figures: the lockstep flight (first control interval to the last, as the simulator
 times it) and end to end (also starting the sim-bridge process, its imports and the
@@ -75,7 +75,7 @@ def main() -> None:
     rtf = statistics.median(rtfs)
     med = {k: statistics.median(s[k] for s in splits) for k in splits[0]}
     print(f"UDP lockstep paper mission: {rtf:.1f}× real time in flight (median of {a.repeats}; "
-          f"{min(rtfs):.1f}–{max(rtfs):.1f}×), target ≥ 20×, ratio {rtf / 20:.2f}")  # fmt: skip
+          f"{min(rtfs):.1f}–{max(rtfs):.1f}×), target ≥ 30×, ratio {rtf / 30:.2f}")  # fmt: skip
     print(f"  end to end, with sim-bridge's start-up and truth log: {statistics.median(e2e):.1f}× "
           f"({min(e2e):.1f}–{max(e2e):.1f}×)")  # fmt: skip
     print("per control interval (median µs):")

@@ -5,6 +5,8 @@ their messages through these adapters, so a state means the same in each.
 
 from __future__ import annotations
 
+from typing import Any
+
 from companion import frames
 from companion.wire import StateFields
 
@@ -42,8 +44,9 @@ class StateAdapter:
 
     def __init__(self, drop_stale: bool = True) -> None:
         self.drop_stale = drop_stale  # live links drop reordered states; a log replays its order
-        self.lpn = None
-        self.aq = None
+        # the last good estimator-like pieces: pymavlink messages or the fast codec's records
+        self.lpn: Any = None
+        self.aq: Any = None
         self.origin: tuple[float, float, float] | None = None
         self.fallbacks = 0
         self.rejected: dict[str, int] = {}  # reason → states refused

@@ -27,6 +27,7 @@ from companion.controller import Controller
 from companion.failsafe import FailsafeConfig, failsafe_thrusts
 from companion.fault_monitor import FaultMonitor
 from companion.link import UdpEndpoint, mavlink
+from companion.mavfast import codec_for, packer_for
 from companion.mission.model import Mission
 from companion.mission.runner import log_row
 from companion.predictor import MAX_BUDGET_S, DelayCompensator
@@ -41,6 +42,12 @@ HELLO_PERIOD_S = 0.1  # the introduction to the simulator is repeated until stat
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _PAD12 = [0.0] * 12
 REPEAT_COMMANDS = 16  # with a latency budget: at most this many earlier commands ride along in a datagram
+# lockstep commands and the 10 Hz estimate are packed straight from their values (UdpEndpoint.send_args)
+_ACTUATORS = codec_for(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+_NAMED_FLOAT = packer_for(mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
+_FLOAT_ARRAY = packer_for(mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)
+_PUBLISHED = tuple(f"{what}{i}".encode() for what in ("RHO", "RHOSD", "DBAR") for i in range(1, 5))
+_PAD42 = [0.0] * (58 - 16)
 
 
 @dataclass
@@ -170,16 +177,13 @@ def run_direct(
         if out is not None and us >= next_pub:
             next_pub += PUBLISH_PERIOD_US
             boot_ms = us // 1000
-            # the published estimate is the wrench estimator's, with its confidence; one
-            # datagram for the lot (a GCS reads several messages per datagram)
-            nvf = mavlink.MAVLink_named_value_float_message
-            pub = [nvf(boot_ms, f"RHO{i + 1}".encode(), v) for i, v in enumerate(step.wrench.rho)]
-            pub += [nvf(boot_ms, f"RHOSD{i + 1}".encode(), v) for i, v in enumerate(step.wrench.sd)]
-            pub += [nvf(boot_ms, f"DBAR{i + 1}".encode(), v) for i, v in enumerate(step.ftc.dbar_hat)]
+            # the published estimate is the wrench estimator's, with its confidence: RHO1..4,
+            # RHOSD1..4, DBAR1..4; one datagram for the lot (a GCS reads several messages per datagram)
+            values = (*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat)
+            pub = [(_NAMED_FLOAT, (boot_ms, name, v)) for name, v in zip(_PUBLISHED, values)]
             # RHO_HAT: the estimate (4), its σ (4), D̄̂ (4), the ρ̂ the FTC uses (4)
-            data = [*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat, *step.ftc.rho_hat]
-            pub.append(mavlink.MAVLink_debug_float_array_message(us, b"RHO_HAT", 1, data + [0.0] * (58 - 16)))
-            out.send(*pub)
+            pub.append((_FLOAT_ARRAY, (us, b"RHO_HAT", 1, [*values, *step.ftc.rho_hat, *_PAD42])))
+            out.send_args(*pub)
         if out is not None and us >= next_hb:
             next_hb += HEARTBEAT_PERIOD_US
             out.send(heartbeat)
@@ -244,7 +248,7 @@ def run_direct(
                     if comp is not None and last_batch:
                         link.send(*last_batch)
                     elif last_cmd is not None:
-                        link.send(last_cmd)
+                        link.send_args(last_cmd)
                     continue
                 if failsafe_since is not None:
                     text = f"failsafe cleared: state back after {last_state_wall - failsafe_since:.2f} s"
@@ -272,9 +276,8 @@ def run_direct(
                 u = encode_commands(guarded(step), P)
                 us = last_us = fields.time_usec
                 if us < end_us:
-                    last_cmd = mavlink.MAVLink_hil_actuator_controls_message(us, u + _PAD12, MODE_ARMED,
-                                                                             FLAG_LOCKSTEP)  # fmt: skip
-                    link.send(last_cmd)
+                    last_cmd = (_ACTUATORS, (us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
+                    link.send_args(last_cmd)
                 book(st, step, target, decode_commands(u, P), tick_s, us)
                 if finished(st, us):
                     return res

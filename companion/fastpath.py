@@ -32,7 +32,8 @@ STAMP = ROOT / "companion" / "_fastpath_stamp.json"
 # where activate() reads the build's record (tests point it at a doctored copy)
 STAMP_ENV = "APF_FASTPATH_STAMP"
 
-# Hot per profile of a mission run: physics, the control cascade, the estimator, wire.
+# Hot per profile of a mission run: physics, the control cascade, the estimator, wire; over
+# UDP lockstep also sim-bridge's message builders (px4_api) and the state adapter.
 FAST_MODULES = (
     "sim_bridge/dynamics.py",
     "sim_bridge/faults.py",

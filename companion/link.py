@@ -5,6 +5,7 @@ to a tlog. Translation only; no control logic here."""
 from __future__ import annotations
 
 import os
+import select
 import socket
 import time
 from dataclasses import dataclass, field
@@ -13,11 +14,15 @@ os.environ.setdefault("MAVLINK20", "1")
 import fastcrc  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from companion.mavfast import codec_for  # noqa: E402
+from companion.mavfast import MessageCodec, codec_for  # noqa: E402
 from companion.tlog import TlogWriter  # noqa: E402
 
 _crc = fastcrc.crc16.mcrf4xx
 RCVBUF_BYTES = 4 << 20  # the kernel caps it at net.core.rmem_max
+_NO_ROUTE: dict = {}
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)  # where it is missing (Windows), poll said ready
+_perf = time.perf_counter
+_yield = getattr(os, "sched_yield", lambda: None)  # Windows has none
 
 
 @dataclass
@@ -79,6 +84,19 @@ def load_signing_key(path: str | os.PathLike) -> bytes:
     return hashlib.sha256(text).digest()
 
 
+def _poller(sock: socket.socket):
+    """wait(timeout_ms) → a non-empty list once a datagram is waiting (None: no time limit)."""
+    if hasattr(select, "poll"):
+        p = select.poll()
+        p.register(sock, select.POLLIN)
+        return p.poll
+
+    def wait(timeout_ms: float | None) -> list:  # no poll(2) (Windows): select, in seconds
+        return select.select((sock,), (), (), None if timeout_ms is None else timeout_ms * 1e-3)[0]
+
+    return wait
+
+
 class UdpEndpoint:
     """One UDP socket speaking MAVLink 2 as (system, component). `bind` listens on a port;
     `peer` is where sends go (learned from the first datagram when listening)."""
@@ -94,6 +112,9 @@ class UdpEndpoint:
             pass
         if bind is not None:
             self.sock.bind(bind)
+        # recv waits in poll(2), then reads without blocking: two system calls, and no socket
+        # timeout to set (a timeout makes every read poll first); sends block as ever
+        self._poll = _poller(self.sock)
         self.peer = peer
         self.tlog = tlog
         self.stats = LinkStats()
@@ -104,7 +125,6 @@ class UdpEndpoint:
         # lockstep peers answer within microseconds: poll this long before sleeping in the
         # kernel, which saves the wake-up latency twice per interval (0: always block)
         self.spin_s = 0.0
-        self._timeout: float | None = -1.0  # the socket's timeout as last set (-1: unknown)
         self.record_unsent = False
         # who belongs: once the peer is known, datagrams from other addresses are dropped;
         # messages from (system, component) pairs outside `allowed` are dropped (None: any)
@@ -115,6 +135,7 @@ class UdpEndpoint:
         self.max_datagram = 16384
         self._route_key = None
         self._route: dict = {}
+        self._route_fast: dict = {}
 
     def setup_signing(self, key: bytes, link_id: int = 0) -> None:
         """MAVLink 2 signing on this link: sign what is sent; accept only packets signed with
@@ -146,6 +167,23 @@ class UdpEndpoint:
             self.tlog.write_many(bufs)
         return bufs
 
+    def _frames_args(self, items) -> list[bytes]:
+        """`_frames` of (codec, constructor arguments) pairs, without message objects on an
+        unsigned link (a signed one builds them: pymavlink signs)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self._frames([c.cls(*args) for c, args in items])
+        seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
+        bufs = []
+        for c, args in items:
+            bufs.append(c.frame_args(args, seq, system, component))
+            seq = (seq + 1) & 0xFF
+        mav.seq = seq
+        self.stats.tx_packets += len(bufs)
+        if self.tlog is not None:
+            self.tlog.write_many(bufs)
+        return bufs
+
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
         """Send the messages in one datagram (a lockstep batch costs one wake-up, not five).
         With no peer they are dropped, or only recorded where `record_unsent` is set (a
@@ -157,30 +195,33 @@ class UdpEndpoint:
             return
         self.sock.sendto(b"".join(self._frames(msgs)), self.peer)
 
+    def send_args(self, *items: tuple[MessageCodec, tuple]) -> None:
+        """`send` for the hot messages, given as (codec, the arguments of its message
+        class): the same bytes, without building pymavlink message objects."""
+        if self.peer is None:
+            if self.record_unsent and self.tlog is not None:
+                self._frames_args(items)
+                self.stats.tx_packets -= len(items)
+            return
+        self.sock.sendto(b"".join(self._frames_args(items)), self.peer)
+
     def recv(self, timeout_s: float | None) -> list:
         """Messages from the next datagram (empty on timeout). Learns the peer if unset."""
-        data = None
-        sock = self.sock
-        if self.spin_s > 0.0 and timeout_s:
-            if self._timeout != 0.0:  # each mode change is a system call: only when it changes
-                sock.setblocking(False)
-                self._timeout = 0.0
-            end = time.perf_counter() + min(self.spin_s, timeout_s)
-            while True:
-                try:
-                    data, addr = sock.recvfrom(65535)
-                    break
-                except BlockingIOError:
-                    if time.perf_counter() > end:
-                        break
-        if data is None:
-            if self._timeout != timeout_s:
-                sock.settimeout(timeout_s)
-                self._timeout = timeout_s
-            try:
-                data, addr = sock.recvfrom(65535)
-            except (TimeoutError, BlockingIOError):
+        poll = self._poll
+        if not poll(0):
+            if timeout_s is not None and timeout_s <= 0.0:
                 return []
+            ready = False
+            if self.spin_s > 0.0 and timeout_s:
+                end = _perf() + min(self.spin_s, timeout_s)
+                while not (ready := bool(poll(0))) and _perf() <= end:
+                    _yield()  # a peer sharing this core runs now (on a free core this returns at once)
+            if not ready and not poll(None if timeout_s is None else timeout_s * 1e3):
+                return []
+        try:
+            data, addr = self.sock.recvfrom(65535, _DONTWAIT)
+        except BlockingIOError:  # nothing after all (a datagram with a bad checksum is dropped late)
+            return []
         stats = self.stats
         stats.rx_datagrams += 1
         if self.peer is None:
@@ -213,12 +254,35 @@ class UdpEndpoint:
         key = (self.fast_ids, self.skip_ids)
         if self._route_key != key:  # msgid → (codec, decode?) for the fast path
             self._route = {m: (codec_for(m), m in key[0]) for m in key[0] | key[1] if codec_for(m) is not None}
+            # … and for its common case: (CRC extra, the record maker or None to only check, name)
+            self._route_fast = {m: (c.crc_extra, c.unpack if d else None, c.name) for m, (c, d) in self._route.items()}
             self._route_key = key
-        route = self._route if not self.signing else {}
+        route = self._route if not self.signing else _NO_ROUTE
+        fast = self._route_fast if not self.signing else _NO_ROUTE
         allowed = self.allowed
+        fast_ok = 0
         i = 0
         while i < n:
             b0 = data[i]
+            # the common case first, in a few steps: a whole unsigned MAVLink 2 frame of a
+            # routed id from an allowed sender (anything else, the general path below)
+            if b0 == 0xFD and i + 12 <= n and not data[i + 2]:
+                r = fast.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+                end = i + 10 + data[i + 1]
+                if r is not None and end + 2 <= n and (allowed is None or (data[i + 5], data[i + 6]) in allowed):
+                    extra, unpack, name = r
+                    frame = data[i : end + 2]
+                    if _crc(data[i + 1 : end] + extra) != data[end] | (data[end + 1] << 8):
+                        stats.rx_bad += 1
+                        i = self._next_magic(data, i + 1)  # the length may be what is wrong
+                        continue
+                    if unpack is not None:
+                        out.append(unpack(data[i + 10 : end], frame))
+                    fast_ok += 1
+                    by_type[name] = by_type.get(name, 0) + 1
+                    recorded.append(frame)
+                    i = end + 2
+                    continue
             if b0 == 0xFD:
                 if i + 12 > n:
                     stats.rx_bad += 1
@@ -261,7 +325,7 @@ class UdpEndpoint:
                 if rec is not None:
                     out.append(rec)
                 stats.rx_packets += 1
-                name = c.cls.msgname
+                name = c.name
                 by_type[name] = by_type.get(name, 0) + 1
                 recorded.append(frame)
                 i += size
@@ -279,6 +343,7 @@ class UdpEndpoint:
             if m is not None:
                 out.append(m)
             i += size
+        stats.rx_packets += fast_ok
         if self.tlog is not None and recorded:
             self.tlog.write_many(recorded)
         return out
@@ -387,6 +452,11 @@ class TcpServerEndpoint(UdpEndpoint):
         if self.conn is None:
             return
         self.conn.sendall(b"".join(self._frames(msgs)))
+
+    def send_args(self, *items: tuple[MessageCodec, tuple]) -> None:
+        if self.conn is None:
+            return
+        self.conn.sendall(b"".join(self._frames_args(items)))
 
     def recv(self, timeout_s: float | None) -> list[mavlink.MAVLink_message]:
         if self.conn is None:

@@ -7,26 +7,31 @@ import struct
 import time
 from pathlib import Path
 
+_stamp = struct.Struct(">Q").pack
+BUFFER_BYTES = 1 << 16  # lockstep: one write system call per ~150 intervals, not per ~20
+
 
 class TlogWriter:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._fh = open(self.path, "wb", buffering=BUFFER_BYTES)  # noqa: SIM115 - closed in close()
         self.records = 0
 
     def write(self, packet: bytes, t_us: int | None = None) -> None:
         if t_us is None:
             t_us = time.time_ns() // 1000
-        self._fh.write(struct.pack(">Q", t_us) + packet)
+        self._fh.write(_stamp(t_us) + packet)
         self.records += 1
 
     def write_many(self, packets: list[bytes], t_us: int | None = None) -> None:
         """Several packets that crossed together (one datagram), one timestamp."""
+        if not packets:
+            return
         if t_us is None:
             t_us = time.time_ns() // 1000
-        ts = struct.pack(">Q", t_us)
-        self._fh.write(b"".join(ts + p for p in packets))
+        ts = _stamp(t_us)
+        self._fh.write(ts + ts.join(packets))  # each packet after its timestamp
         self.records += len(packets)
 
     def close(self) -> None:

@@ -27,7 +27,7 @@ import numpy as np
 
 from companion.link import TcpServerEndpoint, UdpEndpoint
 from companion.mission.model import Mission
-from companion.wire import decode_commands, encode_state
+from companion.wire import decode_commands
 from sim_bridge import px4_api
 from sim_bridge.engine import SimEngine
 from sim_bridge.vehicle_face import VehicleFace
@@ -203,7 +203,7 @@ class LockstepServer:
         self.miss_times: list[float] = []
         self._last_controls = None
         self._last_usec = -1
-        self._batch: list = []
+        self._batch: list = []  # the last batch sent, as (codec, message arguments)
         self.resends = 0
         if allow is not None:
             self.link.allowed = set(allow)
@@ -214,20 +214,11 @@ class LockstepServer:
         eng, ms = self.engine, self.mission
         tr = eng.truth()
         us = eng.time_usec
-        dt = eng.interval_us * 1e-6
-        acc = tuple((a - b) / dt for a, b in zip(tr.v, self._v_prev, strict=True)) if eng.k else (0.0, 0.0, 0.0)
+        acc = px4_api.acceleration(tr.v, self._v_prev, eng.interval_us * 1e-6) if eng.k else (0.0, 0.0, 0.0)
         self._v_prev = tr.v
-        alt = px4_api.HOME_ALT_M + tr.p[2]
-        batch = [px4_api.hil_sensor(us, tr.q, tr.omega, acc, alt, ms.vehicle.g)]
-        if us % GPS_PERIOD_US == 0:
-            batch.append(px4_api.hil_gps(us, tr.p, tr.v))
-        fields = encode_state(eng.measured(tr), us)
-        batch += [
-            px4_api.local_position_ned(fields),
-            px4_api.attitude_quaternion(fields),
-            px4_api.hil_state_quaternion(us, tr.p, tr.v, tr.q, tr.omega, acc),
-        ]
-        self.link.send(*batch)
+        # packed straight from the message arguments (no pymavlink objects: the same bytes)
+        batch = px4_api.lockstep_batch(us, tr, eng.measured(tr), acc, ms.vehicle.g, us % GPS_PERIOD_US == 0)
+        self.link.send_args(*batch)
         self._batch = batch
         if self.face is not None:
             self.face.tick(us, tr, ms.faults.rho(tr.t), self.armed)
@@ -287,7 +278,7 @@ class LockstepServer:
                     f"no HIL_ACTUATOR_CONTROLS for {self.step_timeout_s:g} s at t = {self.engine.t:.3f} s"
                 )
             if now >= resend and self._batch:
-                self.link.send(*self._batch)
+                self.link.send_args(*self._batch)
                 self.resends += 1
                 resend = now + RESEND_S
             got = None
@@ -372,7 +363,7 @@ class LockstepServer:
                 # nothing answers the last batch, so nothing would notice it lost: repeat it
                 for _ in range(FINAL_REPEATS):
                     time.sleep(FINAL_REPEAT_S)
-                    self.link.send(*self._batch)
+                    self.link.send_args(*self._batch)
         except KeyboardInterrupt:
             pass  # stopped by a signal: the truth so far is still written
         wall = time.perf_counter() - self._t0

@@ -261,3 +261,58 @@ def test_ingest_keeps_arrival_order_across_fast_skipped_and_pymavlink_frames():
         assert out[1].z == 3.0 and ep.stats.rx_by_type["HIL_GPS"] == 1 and ep.stats.rx_packets == 4
     finally:
         ep.close()
+
+
+def test_lockstep_batch_packed_from_arguments_is_the_pymavlink_batch(tmp_path):
+    """sim-bridge packs its batch without message objects: the datagram and the tlog are
+    what pymavlink's packing of the builders' messages gives, and stock pymavlink reads
+    back every field."""
+    from companion.link import UdpEndpoint, mavlink
+    from companion.tlog import TlogWriter
+    from companion.wire import f32
+    from sim_bridge import px4_api
+    from sim_bridge.engine import SimEngine
+
+    ms = load_mission(PAPER)
+    eng = SimEngine.for_rate(ms, ms.controller.ftc_rate_hz)
+    hover = [ms.vehicle.m * ms.vehicle.g / 4 * 1.1] * 4
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5.0)
+    tlog = TlogWriter(tmp_path / "a.tlog")
+    ep = UdpEndpoint(1, 1, peer=rx.getsockname(), tlog=tlog)
+    ref = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink.MAVLink(None)
+    v_prev = (0.0, 0.0, 0.0)
+    try:
+        for _ in range(26):  # the GPS joins the batch at 10 Hz: twice
+            tr, us = eng.truth(), eng.time_usec
+            acc = px4_api.acceleration(tr.v, v_prev, eng.interval_us * 1e-6)
+            v_prev = tr.v
+            meas = eng.measured(tr)
+            batch = px4_api.lockstep_batch(us, tr, meas, acc, ms.vehicle.g, us % 100_000 == 0)
+            ep.send_args(*batch)
+            fields = px4_api.encode_state(meas, us)
+            objs = [px4_api.hil_sensor(us, tr.q, tr.omega, acc, px4_api.HOME_ALT_M + tr.p[2], ms.vehicle.g)]
+            objs += [px4_api.hil_gps(us, tr.p, tr.v)] if us % 100_000 == 0 else []
+            objs += [px4_api.local_position_ned(fields), px4_api.attitude_quaternion(fields),
+                     px4_api.hil_state_quaternion(us, tr.p, tr.v, tr.q, tr.omega, acc)]  # fmt: skip
+            frames = []
+            for m in objs:
+                frames.append(m.pack(ref))
+                ref.seq = (ref.seq + 1) & 0xFF
+            assert rx.recv(65535) == b"".join(frames)
+            got = [parser.decode(bytearray(f)) for f in frames]
+            assert [g.get_type() for g in got] == [m.get_type() for m in objs]
+            assert got[-1].get_type() == "HIL_STATE_QUATERNION" and got[-1].time_usec == us
+            for g, m in zip(got, objs, strict=True):  # every value as sent (float fields: at float32)
+                for name, ftype in zip(m.fieldnames, m.fieldtypes, strict=True):
+                    want = getattr(m, name)
+                    if ftype == "float":
+                        want = f32(want) if isinstance(want, list) else f32([want])[0]
+                    assert getattr(g, name) == want, (m.get_type(), name)
+            eng.step(hover)
+    finally:
+        ep.close()
+        rx.close()
+    assert [p for _, p in tlog_records(tmp_path / "a.tlog")][-1] == frames[-1]

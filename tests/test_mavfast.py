@@ -9,7 +9,7 @@ import struct
 import pytest
 
 from companion.link import mavlink
-from companion.mavfast import MessageCodec, codec_for
+from companion.mavfast import MessageCodec, codec_for, packer_for
 
 _RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
            "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-(2**63), 2**63 - 1),
@@ -84,3 +84,36 @@ def test_a_flipped_bit_fails_the_crc():
 def test_text_messages_are_refused():
     with pytest.raises(ValueError, match="text"):
         MessageCodec(mavlink.MAVLink_statustext_message)
+
+
+@pytest.mark.parametrize("cls", NUMERIC, ids=lambda c: c.msgname)
+def test_frames_packed_from_constructor_arguments_are_pymavlinks(cls):
+    """The hot senders skip the message object: its arguments alone give the same bytes."""
+    rng = random.Random(2000 + cls.id)
+    codec = codec_for(cls.id)
+    mav = mavlink.MAVLink(None, srcSystem=rng.randint(1, 255), srcComponent=rng.randint(0, 255))
+    for _ in range(4):
+        msg = _random_message(cls, rng)
+        args = tuple(getattr(msg, name) for name in cls.fieldnames)
+        mav.seq = rng.randint(0, 255)
+        assert codec.frame_args(args, mav.seq, mav.srcSystem, mav.srcComponent) == cls(*args).pack(mav)
+
+
+TEXT = [cls for cls in mavlink.mavlink_map.values() if codec_for(cls.id) is None]
+
+
+@pytest.mark.parametrize("cls", TEXT, ids=lambda c: c.msgname)
+def test_text_messages_pack_from_arguments_as_pymavlink_does(cls):
+    rng = random.Random(3000 + cls.id)
+    packer = packer_for(cls.id)
+    mav = mavlink.MAVLink(None, srcSystem=9, srcComponent=191)
+    for _ in range(4):
+        args = []
+        for j, ftype in enumerate(cls.fieldtypes):
+            n = cls.array_lengths[cls.orders[j]]
+            if ftype == "char":  # text: up to its length, sometimes shorter (zero-padded on the wire)
+                args.append(bytes(rng.randint(32, 126) for _ in range(rng.randint(0, n or 1))))
+            else:
+                args.append([_value(rng, ftype) for _ in range(n)] if n else _value(rng, ftype))
+        mav.seq = rng.randint(0, 255)
+        assert packer.frame_args(tuple(args), mav.seq, 9, 191) == cls(*args).pack(mav)

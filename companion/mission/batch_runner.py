@@ -16,6 +16,8 @@ from companion.mission.model import Mission
 from companion.mission.runner import LOG_COLUMNS, RunLog, RunResult, column_slices
 from sim_bridge.batch import BatchPlant, padded_obstacles
 
+LOG_BLOCK = 64  # ticks of log rows gathered before they are transposed into each scenario's log
+
 
 def batch_key(ms: Mission) -> tuple:
     """Missions with equal keys can share a batch: one vehicle, physics rate, control rate."""
@@ -68,15 +70,15 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
     sensor = _BatchSensor(A, ms0.noise, [m.seed for m in mss], steps * plant.dt, n_ticks)
     target = _padded_target(A, mss)
     faults = plant.faults
-    monitors = [FaultMonitor() for _ in mss]
-    watching = np.zeros(n, dtype=bool)  # a monitor with a pending or reported fault
+    monitors = _Monitors(n)
     events: list[list[tuple[float, str]]] = [[] for _ in mss]
     trapped_prev = np.zeros(n, dtype=bool)
-    # one contiguous block per tick; a scenario's log is a (strided) view of its column
     slices = column_slices(columns)
     flat = [name for name, w in LOG_COLUMNS for _ in range(w)]
+    euler = None if "euler" in slices else (0.0, 0.0, 0.0)  # not kept: not computed
     keep = [j for j, name in enumerate(flat) if name in slices]  # entries of log_row's row kept
-    log = np.empty((n_ticks, len(keep), n))
+    log = np.empty((n, n_ticks, len(keep)))  # each scenario's log contiguous, for its metrics
+    block = np.empty((LOG_BLOCK, len(keep), n))  # rows as written, one tick contiguous
     VS = A.state.VehicleState
     every = max(1, int(round(C.ftc_rate_hz)))
     t_wall0 = time.perf_counter()
@@ -97,13 +99,16 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
             for i in np.flatnonzero(trapped != trapped_prev).tolist():
                 events[i].append((t, "trap detected" if trapped[i] else "trap left"))
             trapped_prev = trapped.copy()
-            watching = _monitor(monitors, watching, events, t, step.wrench, n)
+            monitors.update(t, step.wrench, events)
             rho = faults.rho(t)
             sat = plant.step(f_cmd) if k < n_ticks - 1 else False
-            row = A.runner.log_row(t, truth, step, tgt, rho, f_cmd, plant.f, sat, tick_s)
-            log_k = log[k]
+            row = A.runner.log_row(t, truth, step, tgt, rho, f_cmd, plant.f, sat, tick_s, euler)
+            log_k = block[k % LOG_BLOCK]
             for c, j in enumerate(keep):
                 log_k[c] = row[j]
+            if k % LOG_BLOCK == LOG_BLOCK - 1 or k == n_ticks - 1:  # transposed a block at a time
+                k0 = k - k % LOG_BLOCK
+                log[:, k0 : k + 1, :] = block[: k + 1 - k0].transpose(2, 0, 1)
             if progress is not None and k % every == 0:
                 progress(k, n_ticks)
     wall = (time.perf_counter() - t_wall0) / n
@@ -113,26 +118,37 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
         world = plant.worlds[i]
         ev = events[i] + [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in world.collisions]
         ev.sort()
-        out.append(RunResult(m, variant, RunLog(log[:, :, i], slices), list(world.collisions),
+        out.append(RunResult(m, variant, RunLog(log[i], slices), list(world.collisions),
                              plant.impacts[i], wall, int(reanchors[i]), True, ev))  # fmt: skip
     return out
 
 
-def _monitor(monitors: list[FaultMonitor], watching: np.ndarray, events, t: float, we, n: int) -> np.ndarray:
-    """The fault monitor, run for the scenarios where it has something to do (its own
-    cheap exit covers the rest: no fault pending or reported and every ρ̂ above threshold)."""
-    R = np.array(np.broadcast_arrays(*we.rho, np.zeros(n)))[:4]
-    low = R.min(axis=0) < monitors[0].threshold
-    todo = np.flatnonzero(low | watching)
-    if not len(todo):
-        return watching
-    S = np.array(np.broadcast_arrays(*we.sd, np.zeros(n)))[:4]
-    for i in todo.tolist():
-        mon = monitors[i]
-        for _, _, text in mon.update(t, R[:, i].tolist(), S[:, i].tolist()):
-            events[i].append((t, text))
-        watching[i] = bool(mon.faulty or mon._since)
-    return watching
+class _Monitors:
+    """One FaultMonitor per scenario, called only where its update can do something: where
+    some motor meets its rule's condition (a report or recovery pending) or holds a pending
+    start. Elsewhere update() would change nothing and report nothing, so the events are the
+    single run's. The monitors' own state is mirrored into arrays after each call."""
+
+    def __init__(self, n: int) -> None:
+        self.mons = [FaultMonitor() for _ in range(n)]
+        m = self.mons[0]
+        self.threshold, self.recover = m.threshold, m.threshold + m.margin
+        self.faulty = np.zeros((4, n), dtype=bool)  # motor i of scenario k reported
+        self.pending = np.zeros((4, n), dtype=bool)  # … or its hold time running
+
+    def update(self, t: float, we, events: list[list[tuple[float, str]]]) -> None:
+        n = self.faulty.shape[1]
+        R = np.array(np.broadcast_arrays(*we.rho, np.zeros(n)))[:4]
+        S = np.array(np.broadcast_arrays(*we.sd, np.zeros(n)))[:4]
+        cond = np.where(self.faulty, R > self.recover, (R < self.threshold) & (R + 2.0 * S < 1.0))
+        todo = np.flatnonzero((cond | self.pending).any(axis=0))
+        for k in todo.tolist():
+            mon = self.mons[k]
+            for _, _, text in mon.update(t, R[:, k].tolist(), S[:, k].tolist()):
+                events[k].append((t, text))
+            for i in range(4):
+                self.faulty[i, k] = i in mon.faulty
+                self.pending[i, k] = i in mon._since
 
 
 class _BatchSensor:

@@ -161,12 +161,14 @@ def run_mission(
     return fl.result(variant, time.perf_counter() - t_wall0)
 
 
-def log_row(t, truth: VehicleState | None, step, target, rho, f_cmd, f_act, plant_sat: bool, tick_s: float) -> tuple:
+def log_row(t, truth: VehicleState | None, step, target, rho, f_cmd, f_act, plant_sat: bool, tick_s: float,
+            euler: tuple[float, float, float] | None = None) -> tuple:  # fmt: skip
     """One row of the per-tick log, in LOG_COLUMNS order. Without the truth (the companion's
     side of a MAVLink run) its columns are zeros, filled from the simulator's log later.
-    Over arrays (the batch runner) each entry is a column over scenarios."""
+    Over arrays (the batch runner) each entry is a column over scenarios; `euler` stands in
+    for the truth's Euler angles where a caller does not keep them."""
     out = step.ftc
-    tp = (truth.p, truth.v, quat_to_euler(truth.q)) if truth is not None else _NO_TRUTH
+    tp = (truth.p, truth.v, quat_to_euler(truth.q) if euler is None else euler) if truth is not None else _NO_TRUTH
     return (
         t, *tp[0], *tp[1], *tp[2], *step.ref.p_d, *target.p, *out.z4, *out.e, *rho,
         *out.rho_hat, *step.wrench.rho, *step.wrench.sd, *out.dbar_hat, *f_cmd, *f_act,

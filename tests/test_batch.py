@@ -88,7 +88,7 @@ def test_a_batch_keeps_only_the_log_columns_asked_for():
     ms = replace(load_mission(MISSIONS / "paper.toml"), duration_s=1.0)
     (full,) = run_batch([ms])
     (part,) = run_batch([ms], columns=("t", "rho_hat"))
-    assert part.log.data.shape == (len(full.log.data), 5)
+    assert part.log.data.shape == (len(full.log["t"]), 4)  # ρ̂ as floats; t is one array for the whole batch
     assert np.array_equal(part.log["rho_hat"], full.log["rho_hat"]) and np.array_equal(part.log["t"], full.log["t"])
     with pytest.raises(KeyError, match="'p' was not recorded"):
         part.log["p"]

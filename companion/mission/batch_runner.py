@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 
 import numpy as np
 
@@ -73,12 +74,20 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
     monitors = _Monitors(n)
     events: list[list[tuple[float, str]]] = [[] for _ in mss]
     trapped_prev = np.zeros(n, dtype=bool)
-    slices = column_slices(columns)
+    # The log, compact (fresh memory is slow to map here): floats per scenario only for the
+    # columns that need them; time and tick time once for all, flags as booleans, and ρ(t)
+    # and the target's position recomputed from the mission when read.
+    wanted = column_slices(columns)
     flat = [name for name, w in LOG_COLUMNS for _ in range(w)]
-    euler = None if "euler" in slices else (0.0, 0.0, 0.0)  # not kept: not computed
+    euler = None if "euler" in wanted else (0.0, 0.0, 0.0)  # not kept: not computed
+    slices = column_slices(tuple(c for c in wanted if c not in DERIVED))
     keep = [j for j, name in enumerate(flat) if name in slices]  # entries of log_row's row kept
+    flag_names = [c for c in FLAGS if c in wanted]
+    flag_at = [flat.index(c) for c in flag_names]
     log = np.empty((n, n_ticks, len(keep)))  # each scenario's log contiguous, for its metrics
     block = np.empty((LOG_BLOCK, len(keep), n))  # rows as written, one tick contiguous
+    flags = np.empty((len(flag_names), n_ticks, n), dtype=bool)
+    t_col, tick_col = np.empty(n_ticks), np.empty(n_ticks)
     VS = A.state.VehicleState
     every = max(1, int(round(C.ftc_rate_hz)))
     t_wall0 = time.perf_counter()
@@ -106,6 +115,9 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
             log_k = block[k % LOG_BLOCK]
             for c, j in enumerate(keep):
                 log_k[c] = row[j]
+            for c, j in enumerate(flag_at):
+                flags[c, k] = row[j]
+            t_col[k], tick_col[k] = t, tick_s
             if k % LOG_BLOCK == LOG_BLOCK - 1 or k == n_ticks - 1:  # transposed a block at a time
                 k0 = k - k % LOG_BLOCK
                 log[:, k0 : k + 1, :] = block[: k + 1 - k0].transpose(2, 0, 1)
@@ -118,9 +130,37 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
         world = plant.worlds[i]
         ev = events[i] + [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in world.collisions]
         ev.sort()
-        out.append(RunResult(m, variant, RunLog(log[i], slices), list(world.collisions),
-                             plant.impacts[i], wall, int(reanchors[i]), True, ev))  # fmt: skip
+        extra: dict = {"t": t_col, "tick_s": tick_col}
+        for c, name in enumerate(flag_names):
+            extra[name] = partial(_as_float, flags[c, :, i])
+        extra["rho"] = partial(_rho_column, A, m, t_col)
+        extra["p_target"] = partial(_target_column, A, m, t_col)
+        log_i = RunLog(log[i], slices, {c: v for c, v in extra.items() if c in wanted})
+        out.append(RunResult(m, variant, log_i, list(world.collisions), plant.impacts[i], wall, int(reanchors[i]),
+                             True, ev))  # fmt: skip
     return out
+
+
+# Columns a batch does not keep as floats per scenario (see _fly).
+FLAGS = ("ctrl_saturated", "plant_saturated", "trapped")
+DERIVED = ("t", "tick_s", "rho", "p_target", *FLAGS)
+
+
+def _as_float(a: np.ndarray) -> np.ndarray:
+    return a.astype(np.float64)
+
+
+def _rho_column(A, m: Mission, t: np.ndarray) -> np.ndarray:
+    """ρ(t) at the log's times: faults.rho, the single run's source, over the time array."""
+    r = A.faults.FaultSchedule(m.faults.windows).rho(t)
+    return np.column_stack(np.broadcast_arrays(*r, t)[:4])
+
+
+def _target_column(A, m: Mission, t: np.ndarray) -> np.ndarray:
+    """The target's position at the log's times (TargetPath.at over the time array)."""
+    path = m.target
+    p = A.target.TargetPath(path.start, path.height_m, path.segments).at(t).p
+    return np.column_stack(np.broadcast_arrays(*p))
 
 
 class _Monitors:

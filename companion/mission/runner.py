@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -61,12 +62,19 @@ SLICES = column_slices()
 class RunLog:
     data: np.ndarray  # (ticks, columns) per LOG_COLUMNS, or the subset `slices` names
     slices: dict[str, slice] = field(default_factory=lambda: SLICES)
+    # columns kept outside `data` (the batch runner's compact logs): an array, or a function
+    # that computes it (a column that follows from the mission and the time)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> np.ndarray:
+        x = self.extra.get(name)
+        if x is not None:
+            return x() if callable(x) else x
         try:
             a = self.data[:, self.slices[name]]
         except KeyError:
-            raise KeyError(f"log column {name!r} was not recorded (this log has {', '.join(self.slices)})") from None
+            have = ", ".join([*self.slices, *self.extra])
+            raise KeyError(f"log column {name!r} was not recorded (this log has {have})") from None
         return a[:, 0] if a.shape[1] == 1 else a
 
 

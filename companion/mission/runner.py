@@ -95,9 +95,8 @@ class RunResult:
 
 
 class Flight:
-    """One scenario's companion side and bookkeeping around a SimEngine: the single-run
-    loop below and the batch runner (companion/mission/batch_runner.py) share it, so the
-    two fly the same ticks."""
+    """One scenario's companion side and bookkeeping around a SimEngine, one tick at a time
+    (the batch runner, companion/mission/batch_runner.py, does the same over arrays)."""
 
     def __init__(self, ms: Mission, sim: SimEngine) -> None:
         self.ms = ms

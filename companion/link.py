@@ -463,13 +463,13 @@ class TcpServerEndpoint(UdpEndpoint):
             self.listener.settimeout(timeout_s)
             try:
                 self.conn, self.peer = self.listener.accept()
-            except TimeoutError:
+            except (TimeoutError, BlockingIOError):
                 return []
             self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.conn.settimeout(timeout_s)
         try:
             data = self.conn.recv(65536)
-        except TimeoutError:
+        except (TimeoutError, BlockingIOError):  # a zero timeout is a non-blocking read
             return []
         if not data:
             raise ConnectionError("the flight stack closed the connection")
@@ -486,6 +486,14 @@ class TcpServerEndpoint(UdpEndpoint):
 
     def close(self) -> None:
         if self.conn is not None:
+            # an orderly end: what the peer sent last is read first, so it sees our FIN, not a reset
+            try:
+                self.conn.shutdown(socket.SHUT_WR)
+                self.conn.settimeout(0.2)
+                while self.conn.recv(65536):
+                    pass
+            except OSError:
+                pass
             self.conn.close()
         self.listener.close()
         if self.tlog is not None:

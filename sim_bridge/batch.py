@@ -130,7 +130,7 @@ class BatchPlant:
             xn, fn = plant.rk4_free(x, f, c, dt, ks[0], ks[1], ks[2], ks[3])
             down = xn[2] <= 0.0
             if down.any():  # the ground plane where a step ended at z ≤ 0
-                xg, _, lg, impact = plant.ground(xn, fn, x, landed)
+                xg, _, lg, impact = plant.ground(xn, fn, x, landed, dt)
                 xn = [where(down, a, b) for a, b in zip(xg, xn)]
                 landed = down & lg
                 for i in np.flatnonzero(down & (impact > 0.0)).tolist():

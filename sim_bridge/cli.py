@@ -78,7 +78,9 @@ def cmd_serve(a: argparse.Namespace) -> int:
     port = 4560 + a.instance if a.tcp else a.port
     try:
         srv = LockstepServer(ms, port, host=a.host, peer_timeout_s=a.peer_timeout, gcs=a.gcs, tcp=a.tcp,
-                             speed=a.speed, allow=a.allow, signing_key=key, playout=a.playout)  # fmt: skip
+                             log=lambda s: print(s, file=sys.stderr, flush=True),
+                             speed=a.speed, allow=a.allow, signing_key=key, playout=a.playout,
+                             free_run=a.tcp, control=a.control)  # fmt: skip
     except OSError as e:
         print(f"sim-bridge: error: {'tcp' if a.tcp else 'udp'} {a.host}:{port}: {e.strerror}", file=sys.stderr)
         return 2
@@ -126,6 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     sv.add_argument("--duration", type=float, help="override the mission's duration (s)")
     sv.add_argument("--gcs", type=_udp_url, default=("127.0.0.1", 14550), metavar="udp:HOST:PORT",
                     help="where the vehicle telemetry goes (default udp:127.0.0.1:14550)")  # fmt: skip
+    sv.add_argument("--control", type=_udp_url, metavar="udp:HOST:PORT",
+                    help="listen here for the mission's start (COMMAND_LONG MAV_CMD_USER_1, param1 = simulated ms "
+                    "of mission t = 0): faults and disturbances are then timed from it (an autopilot boots and "
+                    "takes off first)")  # fmt: skip
     sv.add_argument("--no-gcs", dest="gcs", action="store_const", const=None, help="send no vehicle telemetry")
     sv.add_argument("--peer-timeout", type=float, default=10.0, help="seconds to wait for the companion (10)")
     sv.add_argument("--signing-key", metavar="FILE",

@@ -1,6 +1,6 @@
 """Quadrotor truth model (SPEC §4): quaternion attitude, fixed-step RK4, motor lag
 and saturation, loss-of-effectiveness ρ_i, the paper's disturbance D and
-force/torque disturbances, ground plane.
+force/torque disturbances, ground plane with a landing gear (QuadrotorPlant.ground).
 
     ṗ = v + [0, 0, D1]
     v̇ = m⁻¹(−K v + R(q) e3 u + F_dist) − g e3,        u = Σ ρ_i f_i
@@ -30,6 +30,20 @@ Vec4 = tuple[float, float, float, float]
 
 # State layout (world ENU, body FLU): 0-2 p, 3-5 v, 6-9 q (w,x,y,z), 10-12 ω.
 NX = 13
+
+# Ground contact (QuadrotorPlant.ground). A touchdown slower than this meets the landing
+# gear; a faster one is a crash and stops dead.
+SOFT_TOUCHDOWN_MPS = 2.0
+# The gear: a contact acceleration GEAR_STIFFNESS·d − GEAR_DAMPING·v on its compression d,
+# overdamped (ζ = 2) so that it gives little back: from 0.7 m/s (PX4's landing speed) it
+# peaks at GEAR_DAMPING·v ≈ 1.7 g over the g at rest and compresses ≈ 3 cm, then returns
+# to z = 0 over a few seconds (rate ≈ 1.6 /s) at a few cm/s, so a vehicle lands without
+# a hop unless its thrust is within 1 % of its weight.
+GEAR_DAMPING = 24.0  # 1/s
+GEAR_STIFFNESS = 36.0  # 1/s²
+# On the gear, a vehicle this still (speed, height off z = 0) is at rest.
+SETTLE_MPS = 2e-4
+SETTLE_M = 1e-4
 
 
 @dataclass(slots=True)
@@ -248,7 +262,7 @@ class QuadrotorPlant:
              km: Stage, k1: Stage, D1: float) -> tuple[list[float], list[float], bool, float]:  # fmt: skip
         xn, fn = self.rk4_free(x, f0, c, dt, k0, km, k1, D1)
         if xn[2] <= 0.0:
-            return self.ground(xn, fn, x, was_landed)
+            return self.ground(xn, fn, x, was_landed, dt)
         return xn, fn, False, 0.0
 
     def rk4_free(self, x: list[float], f0: list[float], c: list[float], dt: float, k0: Stage, km: Stage,
@@ -310,16 +324,51 @@ class QuadrotorPlant:
         return xn, fn
 
     @staticmethod
-    def ground(xn: list[float], fn: list[float], x: list[float],
-               was_landed: bool) -> tuple[list[float], list[float], bool, float]:  # fmt: skip
-        """The ground plane, for a step that ended at z ≤ 0: no falling through z = 0;
-        resting when thrust cannot lift. Returns (state, thrusts, landed, impact speed)."""
-        impact = where(both(xn[5] < 0.0, negate(was_landed)), -xn[5], 0.0)
-        rest = xn[5] <= 0.0
+    def ground(xn: list[float], fn: list[float], x: list[float], was_landed: bool,
+               dt: float) -> tuple[list[float], list[float], bool, float]:  # fmt: skip
+        """The ground plane, for a step that ended at z ≤ 0 (xn: the free step from x).
+        Returns (state, thrusts, landed, impact speed).
+
+        Resting (landed), or after a hard touchdown (faster than SOFT_TOUCHDOWN_MPS: a crash)
+        or one too slow to matter (below SETTLE_MPS), the plane stops the vehicle dead at
+        z = 0 and holds its attitude while thrust cannot lift it. A gentle touchdown meets
+        the landing gear instead: an overdamped contact (GEAR_*) that only pushes,
+        decelerates the vehicle over tens of milliseconds (the gear compresses a few
+        centimetres below z = 0) and brings it back to z = 0, where it rests once still
+        (SETTLE_*). So an accelerometer (the velocity change over an interval) sees a
+        touchdown as a bump of a g or two over tens of samples, not a one-sample spike of
+        v/interval, and a resting vehicle reads +g. A vehicle that rests or lifts off
+        moves exactly as with the dead stop alone, and the batch simulator runs this same
+        branch-free source over arrays."""
+        vz = xn[5]
+        # on the gear: a gentle touchdown now, or still compressed from one (z < 0 before the step);
+        # a touchdown slower than SETTLE_MPS is still already and stops (nothing an IMU would notice)
+        gentle = both(vz >= -SOFT_TOUCHDOWN_MPS, either(x[2] < 0.0, vz < -SETTLE_MPS))
+        soft = both(negate(was_landed), gentle)
+        impact = where(both(both(vz < 0.0, negate(was_landed)), x[2] >= 0.0), -vz, 0.0)
+        # the gear: contact acceleration k·d − c·v on the compression d = −z, never pulling
+        c2 = GEAR_DAMPING * dt
+        vz_gear = x[5] + dt * GEAR_STIFFNESS * -xn[2] - c2 * x[5]
+        press = both(soft, vz_gear > vz)
+        # while pressed, the feet's friction and their resistance to rolling damp the rest alike
+        vz_s = where(press, vz_gear, vz)
+        vx_s, vy_s = where(press, xn[3] - c2 * x[3], xn[3]), where(press, xn[4] - c2 * x[4], xn[4])
+        wx_s, wy_s = where(press, xn[10] - c2 * x[10], xn[10]), where(press, xn[11] - c2 * x[11], xn[11])
+        wz_s = where(press, xn[12] - c2 * x[12], xn[12])
+        # pressed, the position follows the gear's velocity (trapezoidal over the step)
+        h = 0.5 * dt
+        z_s = where(press, x[2] + h * (x[5] + vz_s), xn[2])
+        still = fmax(fmax(abs(vz_s), abs(vx_s)), abs(vy_s)) < SETTLE_MPS
+        settled = both(both(press, still), abs(z_s) < SETTLE_M)
+        # at rest from here on: stopped at z = 0, attitude held, no rates
+        hold = either(both(soft, settled), both(negate(soft), vz <= 0.0))
+        gear = both(soft, negate(settled))  # still on the gear
         out = [
-            xn[0], xn[1], 0.0, where(rest, 0.0, xn[3]), where(rest, 0.0, xn[4]), where(rest, 0.0, xn[5]),
-            # ground contact holds the attitude
-            where(rest, x[6], xn[6]), where(rest, x[7], xn[7]), where(rest, x[8], xn[8]), where(rest, x[9], xn[9]),
-            where(rest, 0.0, xn[10]), where(rest, 0.0, xn[11]), where(rest, 0.0, xn[12]),
+            where(press, x[0] + h * (x[3] + vx_s), xn[0]), where(press, x[1] + h * (x[4] + vy_s), xn[1]),
+            where(gear, z_s, 0.0), where(hold, 0.0, vx_s), where(hold, 0.0, vy_s), where(hold, 0.0, vz_s),
+            # the attitude held: the last before a hard stop, the current one once settled on the gear
+            where(hold, where(soft, xn[6], x[6]), xn[6]), where(hold, where(soft, xn[7], x[7]), xn[7]),
+            where(hold, where(soft, xn[8], x[8]), xn[8]), where(hold, where(soft, xn[9], x[9]), xn[9]),
+            where(hold, 0.0, wx_s), where(hold, 0.0, wy_s), where(hold, 0.0, wz_s),
         ]  # fmt: skip
-        return out, fn, rest, impact
+        return out, fn, hold, impact

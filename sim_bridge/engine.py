@@ -44,6 +44,8 @@ class SimEngine:
         self.interval_us = int(round(self.interval_steps * 1e6 / ms.physics_rate_hz))
         self.sensor = NoisySensor(ms.noise, ms.seed, self.interval_steps * self.dt_phys)
         self.state = PlantState.at_rest(ms.start)
+        self.base_mission = ms
+        self.epoch_s = 0.0
 
     @staticmethod
     def for_rate(mission: Mission, control_rate_hz: float) -> SimEngine:
@@ -67,6 +69,16 @@ class SimEngine:
         """The state the companion is told about now (truth plus seeded sensor noise).
         Draws noise: call once per interval."""
         return self.sensor.measure(self.truth() if truth is None else truth)
+
+    def set_epoch(self, epoch_s: float) -> None:
+        """Mission time t = 0 at simulated time epoch_s from now on (faults, disturbances)."""
+        from dataclasses import replace
+
+        from sim_bridge.faults import shifted
+
+        f, d = shifted(self.base_mission.faults, self.base_mission.disturbances, epoch_s)
+        self.mission = replace(self.base_mission, faults=f, disturbances=d)
+        self.epoch_s = epoch_s
 
     def step(self, thrusts: list[float]) -> TruthRow:
         """Hold the motor setpoints (N) for one control interval."""

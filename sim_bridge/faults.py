@@ -70,3 +70,15 @@ class DisturbanceSchedule:
         if not anyof(hit):
             return NO_DISTURBANCE
         return Disturbance(tuple(acc["paper"]), tuple(acc["force"]), tuple(acc["torque"]))  # type: ignore[arg-type]
+
+
+def shifted(faults: FaultSchedule, disturbances: DisturbanceSchedule,
+            epoch_s: float) -> tuple[FaultSchedule, DisturbanceSchedule]:  # fmt: skip
+    """The schedules with mission time t = 0 at simulated time epoch_s (an autopilot
+    flies the mission only after its own boot and take-off): windows and sinusoid
+    phases move with it, so the vehicle meets the same faults at the same mission time."""
+    fw = tuple(FaultWindow(w.start_s + epoch_s, w.end_s + epoch_s, w.rho) for w in faults.windows)
+    dw = tuple(DisturbanceWindow(w.kind, w.start_s + epoch_s, w.end_s + epoch_s, w.amplitude, w.omega_rad_s,
+                                 w.phase_rad - w.omega_rad_s * epoch_s, w.bias)
+               for w in disturbances.windows)  # fmt: skip
+    return FaultSchedule(fw), DisturbanceSchedule(dw)

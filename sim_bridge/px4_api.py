@@ -8,6 +8,15 @@ float32 precision (the same values as companion.wire).
 Each message has two forms: `*_args` gives the arguments of its pymavlink class, for
 the lockstep server to pack straight to bytes (companion.mavfast, via `lockstep_batch`);
 the plain function builds the message object from those same arguments.
+
+These builders give the true values. The raw sensors' noise, bias and quantisation, for
+an autopilot's estimator, come from a `sim_bridge.hil_sensors.HilSensors` handed to
+`lockstep_batch` (it builds HIL_SENSOR and HIL_GPS through `hil_sensor_fields` and
+`hil_gps_fields` below).
+
+Every integer field goes out clamped to its MAVLink type's range (`sat`): a value out of
+range (a vehicle climbing away at 400 m/s, a NaN) never raises, it is clamped (NaN → 0)
+and counted per message field; `saturation_counts()` reads the counts of this process.
 """
 
 from __future__ import annotations
@@ -42,14 +51,54 @@ LOCAL_POSITION_NED = codec_for(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
 ATTITUDE_QUATERNION = codec_for(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 
 
+# integer ranges of the MAVLink types
+I16, U16, I32, U32, U8 = (-32768, 32767), (0, 65535), (-(2**31), 2**31 - 1), (0, 2**32 - 1), (0, 255)
+U16_KNOWN = (0, 65534)  # a uint16 whose UINT16_MAX means "unknown" (HIL_GPS eph, epv, vel)
+
+_SATURATED: dict[str, int] = {}  # "MESSAGE.field" → values clamped so far in this process
+
+
+def sat(x: float, lo: int, hi: int, key: str) -> int:
+    """x rounded to an integer of [lo, hi]. Out of range it is clamped (NaN: 0) and counted
+    under key; in range the result is int(round(x)), as the unit conversions give it."""
+    if x >= lo and x <= hi:  # NaN fails both
+        return int(round(x))
+    _SATURATED[key] = _SATURATED.get(key, 0) + 1
+    return lo if x < lo else hi if x > hi else 0
+
+
+def sat_int(n: int, lo: int, hi: int, key: str) -> int:
+    """An integer clamped to [lo, hi], counted when it had to be."""
+    if lo <= n <= hi:
+        return n
+    _SATURATED[key] = _SATURATED.get(key, 0) + 1
+    return lo if n < lo else hi
+
+
+def saturation_counts() -> dict[str, int]:
+    """How many values each integer field ("HIL_GPS.vd", …) had clamped in this process,
+    only the fields that had any."""
+    return dict(_SATURATED)
+
+
+def reset_saturation_counts() -> None:
+    _SATURATED.clear()
+
+
 def local_to_global(p_enu: tuple[float, float, float]) -> tuple[float, float, float]:
     """ENU metres about the simulator's home → (lat deg, lon deg, alt m AMSL)."""
     return frames.local_enu_to_global(p_enu, HOME)
 
 
 def pressure_pa(alt_amsl_m: float) -> float:
-    """ISA barometric pressure (troposphere)."""
-    return 101325.0 * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
+    """ISA barometric pressure (the troposphere's formula; 0 above its reach, ≈ 44 km)."""
+    base = 1.0 - 2.25577e-5 * alt_amsl_m
+    return 101325.0 * (base if base > 0.0 else 0.0) ** 5.25588
+
+
+def pressure_altitude_m(p_pa: float) -> float:
+    """The inverse of pressure_pa: the ISA altitude of a pressure (m AMSL)."""
+    return (1.0 - (p_pa / 101325.0 if p_pa > 0.0 else 0.0) ** (1.0 / 5.25588)) / 2.25577e-5
 
 
 def hil_sensor(time_usec: int, q_enu_flu, omega_flu, acc_world_enu, alt_amsl_m: float, g: float):
@@ -58,15 +107,24 @@ def hil_sensor(time_usec: int, q_enu_flu, omega_flu, acc_world_enu, alt_amsl_m: 
                                                                 alt_amsl_m, g))  # fmt: skip
 
 
-def hil_sensor_args(time_usec: int, q_enu_flu, omega_flu, acc_world_enu, alt_amsl_m: float, g: float) -> tuple:
+def imu_truth(q_enu_flu, omega_flu, acc_world_enu, g: float):
+    """The true (specific force, rates, magnetic field), body FRD (m/s², rad/s, gauss)."""
     qc = frames.quat_conj(q_enu_flu)
     f_flu = frames.quat_rotate(qc, (acc_world_enu[0], acc_world_enu[1], acc_world_enu[2] + g))
-    f_frd = frames.flu_to_frd(f_flu)
-    w_frd = frames.flu_to_frd(omega_flu)
     mag_flu = frames.quat_rotate(qc, _MAG_ENU_GAUSS)
-    mag_frd = frames.flu_to_frd(mag_flu)
+    return frames.flu_to_frd(f_flu), frames.flu_to_frd(omega_flu), frames.flu_to_frd(mag_flu)
+
+
+def hil_sensor_fields(time_usec: int, f_frd, w_frd, mag_frd, p_hpa: float, alt_amsl_m: float,
+                      temp_c: float) -> tuple:  # fmt: skip
+    """HIL_SENSOR's arguments from its values (all float fields: nothing to saturate)."""
+    return (time_usec, *f_frd, *w_frd, *mag_frd, p_hpa, 0.0, alt_amsl_m, temp_c, FIELDS_UPDATED, 0)
+
+
+def hil_sensor_args(time_usec: int, q_enu_flu, omega_flu, acc_world_enu, alt_amsl_m: float, g: float) -> tuple:
+    f_frd, w_frd, mag_frd = imu_truth(q_enu_flu, omega_flu, acc_world_enu, g)
     p_hpa = frames.pa_to_hpa(pressure_pa(alt_amsl_m))
-    return (time_usec, *f_frd, *w_frd, *mag_frd, p_hpa, 0.0, alt_amsl_m, 15.0, FIELDS_UPDATED, 0)
+    return hil_sensor_fields(time_usec, f_frd, w_frd, mag_frd, p_hpa, alt_amsl_m, 15.0)
 
 
 def hil_gps(time_usec: int, p_enu, v_enu) -> mavlink.MAVLink_message:
@@ -74,19 +132,23 @@ def hil_gps(time_usec: int, p_enu, v_enu) -> mavlink.MAVLink_message:
 
 
 def hil_gps_args(time_usec: int, p_enu, v_enu) -> tuple:
+    return hil_gps_fields(time_usec, p_enu, frames.enu_to_ned(v_enu), 1.0, 1.0, 10)
+
+
+def hil_gps_fields(time_usec: int, p_enu, v_ned, eph_m: float, epv_m: float, satellites: int) -> tuple:
+    """HIL_GPS's arguments (a 3D fix) from a position (ENU about home), a NED velocity and
+    the accuracies it reports; every integer saturated."""
     lat, lon, alt = local_to_global(p_enu)
-    vn, ve, vd = frames.enu_to_ned(v_enu)
+    vn, ve, vd = v_ned
     speed = math.hypot(vn, ve)
-    cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) if speed > 0.05 else 65535
+    cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000 if speed > 0.05 else 65535
     return (
-        time_usec, 3, frames.deg_to_degE7(lat), frames.deg_to_degE7(lon), frames.m_to_mm(alt), 100, 100,
-        frames.mps_to_cmps(speed), frames.mps_to_cmps(vn), frames.mps_to_cmps(ve), frames.mps_to_cmps(vd),
-        cog, 10, 0, 0,
+        time_usec, 3, sat(lat * 1e7, *I32, "HIL_GPS.lat"), sat(lon * 1e7, *I32, "HIL_GPS.lon"),
+        sat(alt * 1000.0, *I32, "HIL_GPS.alt"), sat(eph_m * 100.0, *U16_KNOWN, "HIL_GPS.eph"),
+        sat(epv_m * 100.0, *U16_KNOWN, "HIL_GPS.epv"), sat(speed * 100.0, *U16_KNOWN, "HIL_GPS.vel"),
+        sat(vn * 100.0, *I16, "HIL_GPS.vn"), sat(ve * 100.0, *I16, "HIL_GPS.ve"), sat(vd * 100.0, *I16, "HIL_GPS.vd"),
+        cog, sat_int(satellites, *U8, "HIL_GPS.satellites_visible"), 0, 0,
     )  # fmt: skip
-
-
-def _i16(x: int) -> int:
-    return max(-32768, min(32767, x))
 
 
 def hil_state_quaternion(time_usec: int, p_enu, v_enu, q_enu_flu, omega_flu, acc_world_enu) -> mavlink.MAVLink_message:
@@ -103,9 +165,11 @@ def hil_state_quaternion_args(time_usec: int, p_enu, v_enu, q_enu_flu, omega_flu
     an, ae, ad = frames.enu_to_ned(acc_world_enu)
     mg = 1000.0 / frames.G0
     return (
-        time_usec, list(q), *w, frames.deg_to_degE7(lat), frames.deg_to_degE7(lon), frames.m_to_mm(alt),
-        _i16(frames.mps_to_cmps(vn)), _i16(frames.mps_to_cmps(ve)), _i16(frames.mps_to_cmps(vd)),
-        0, 0, _i16(int(round(an * mg))), _i16(int(round(ae * mg))), _i16(int(round(ad * mg))),
+        time_usec, list(q), *w, sat(lat * 1e7, *I32, "HIL_STATE_QUATERNION.lat"),
+        sat(lon * 1e7, *I32, "HIL_STATE_QUATERNION.lon"), sat(alt * 1000.0, *I32, "HIL_STATE_QUATERNION.alt"),
+        sat(vn * 100.0, *I16, "HIL_STATE_QUATERNION.vx"), sat(ve * 100.0, *I16, "HIL_STATE_QUATERNION.vy"),
+        sat(vd * 100.0, *I16, "HIL_STATE_QUATERNION.vz"), 0, 0, sat(an * mg, *I16, "HIL_STATE_QUATERNION.xacc"),
+        sat(ae * mg, *I16, "HIL_STATE_QUATERNION.yacc"), sat(ad * mg, *I16, "HIL_STATE_QUATERNION.zacc"),
     )  # fmt: skip
 
 
@@ -115,7 +179,7 @@ def local_position_ned(f: StateFields) -> mavlink.MAVLink_message:
 
 def local_position_ned_args(f: StateFields) -> tuple:
     n = f.ned
-    return (f.time_usec // 1000, n[0], n[1], n[2], n[3], n[4], n[5])
+    return (sat_int(f.time_usec // 1000, *U32, "LOCAL_POSITION_NED.time_boot_ms"), n[0], n[1], n[2], n[3], n[4], n[5])
 
 
 def attitude_quaternion(f: StateFields) -> mavlink.MAVLink_message:
@@ -124,7 +188,8 @@ def attitude_quaternion(f: StateFields) -> mavlink.MAVLink_message:
 
 def attitude_quaternion_args(f: StateFields) -> tuple:
     n = f.ned
-    return (f.time_usec // 1000, n[6], n[7], n[8], n[9], n[10], n[11], n[12], [0.0, 0.0, 0.0, 0.0])
+    return (sat_int(f.time_usec // 1000, *U32, "ATTITUDE_QUATERNION.time_boot_ms"), n[6], n[7], n[8], n[9], n[10],
+            n[11], n[12], [0.0, 0.0, 0.0, 0.0])  # fmt: skip
 
 
 def acceleration(v, v_prev, dt: float) -> tuple[float, float, float]:
@@ -132,14 +197,23 @@ def acceleration(v, v_prev, dt: float) -> tuple[float, float, float]:
     return ((v[0] - v_prev[0]) / dt, (v[1] - v_prev[1]) / dt, (v[2] - v_prev[2]) / dt)
 
 
-def lockstep_batch(time_usec: int, truth: VehicleState, measured: VehicleState, acc_world_enu, g: float, gps: bool):
+def lockstep_batch(time_usec: int, truth: VehicleState, measured: VehicleState, acc_world_enu, g: float, gps: bool,
+                   sensors=None):  # fmt: skip
     """One lockstep interval's batch as (codec, message arguments): HIL_SENSOR, HIL_GPS
     (when `gps`), the measured state as LOCAL_POSITION_NED and ATTITUDE_QUATERNION, and
-    the truth as HIL_STATE_QUATERNION, which closes the batch."""
+    the truth as HIL_STATE_QUATERNION, which closes the batch. With `sensors` (a
+    sim_bridge.hil_sensors.HilSensors) HIL_SENSOR and HIL_GPS carry its noise, bias and
+    quantisation (each call draws: one call per interval); without, the true values."""
     tr = truth
-    batch: list = [(HIL_SENSOR, hil_sensor_args(time_usec, tr.q, tr.omega, acc_world_enu, HOME_ALT_M + tr.p[2], g))]
-    if gps:
-        batch.append((HIL_GPS, hil_gps_args(time_usec, tr.p, tr.v)))
+    if sensors is None:
+        batch: list = [(HIL_SENSOR, hil_sensor_args(time_usec, tr.q, tr.omega, acc_world_enu, HOME_ALT_M + tr.p[2],
+                                                    g))]  # fmt: skip
+        if gps:
+            batch.append((HIL_GPS, hil_gps_args(time_usec, tr.p, tr.v)))
+    else:
+        batch = [(HIL_SENSOR, sensors.hil_sensor_args(time_usec, tr, acc_world_enu, g))]
+        if gps:
+            batch.append((HIL_GPS, sensors.hil_gps_args(time_usec, tr)))
     fields = encode_state(measured, time_usec)
     batch.append((LOCAL_POSITION_NED, local_position_ned_args(fields)))
     batch.append((ATTITUDE_QUATERNION, attitude_quaternion_args(fields)))

@@ -17,6 +17,7 @@ the state answered, as PX4 sends it.
 from __future__ import annotations
 
 import json
+import math
 import time
 from array import array
 from collections import deque
@@ -30,6 +31,7 @@ from companion.mission.model import Mission
 from companion.wire import decode_commands
 from sim_bridge import px4_api
 from sim_bridge.engine import SimEngine
+from sim_bridge.hil_sensors import HilSensors
 from sim_bridge.vehicle_face import VehicleFace
 
 MODE_ARMED = 128  # HIL_ACTUATOR_CONTROLS.mode: MAV_MODE_FLAG_SAFETY_ARMED
@@ -39,6 +41,8 @@ RESEND_S = 0.2  # lockstep: repeat an unanswered batch this often (a healthy loo
 PLAYOUT_MAX_AHEAD_US = 1_000_000  # playout: a command stamped further ahead is not one of a sane peer
 FINAL_REPEATS = 4  # real time: the last batch goes out this many more times (nothing answers it)
 FINAL_REPEAT_S = 0.01
+CONTROL_POLL_INTERVALS = 25  # the control port is read this often (0.1 s of simulated time at 250 Hz)
+MAV_CMD_MISSION_EPOCH = 31010  # MAV_CMD_USER_1 on the control port: param1 = mission t = 0, simulated ms
 
 
 class PeerTimeout(Exception):
@@ -174,7 +178,8 @@ class LockstepServer:
                  peer_timeout_s: float = 10.0, step_timeout_s: float = 5.0, log=None,
                  gcs: tuple[str, int] | None = None, tcp: bool = False,
                  speed: float | None = None, allow: list[tuple[int, int]] | None = None,
-                 signing_key: bytes | None = None, playout: bool = False) -> None:  # fmt: skip
+                 signing_key: bytes | None = None, playout: bool = False,
+                 free_run: bool = False, control: tuple[str, int] | None = None) -> None:  # fmt: skip
         self.mission = mission
         self.engine = SimEngine.for_rate(mission, control_rate_hz or mission.controller.ftc_rate_hz)
         self.link = TcpServerEndpoint(1, 1, bind=(host, port)) if tcp else UdpEndpoint(1, 1, bind=(host, port))
@@ -189,9 +194,12 @@ class LockstepServer:
         self.peer_timeout_s = peer_timeout_s
         self.step_timeout_s = step_timeout_s
         self.truth = TruthLog()
+        # the raw sensors an autopilot's estimator reads: seeded noise, bias, quantisation (mission [sensors])
+        self.hil = HilSensors.for_mission(mission, self.engine.interval_us * 1e-6)
         self.log = log or (lambda s: None)
         self._v_prev = (0.0, 0.0, 0.0)
-        self.face = VehicleFace(gcs) if gcs else None
+        # with a flight stack on TCP (a real PX4) the face must not pose as the vehicle: see vehicle_face
+        self.face = VehicleFace(gcs, autopilot_attached=tcp) if gcs else None
         self.armed = False
         self.speed = speed  # None: lockstep; else real time × speed, last commands kept
         if playout and speed is None:
@@ -199,6 +207,16 @@ class LockstepServer:
         self.playout = PlayoutBuffer() if playout else None
         if playout and not tcp:
             self.link.spin_s = 0.0  # commands come well ahead of their time: no need to poll
+        self.control = None
+        if control is not None:  # mission epoch commands (see _poll_control)
+            self.control = UdpEndpoint(1, 200, bind=control)
+            self.control.lock_peer = False
+            self.engine.set_epoch(math.inf)  # no fault, no disturbance before the mission has begun
+        # PX4 SITL answers nothing until its clock has advanced: free-run until it does
+        self.free_run = free_run
+        self.free_run_s = 60.0  # PX4 boots in a few wall seconds; give up after this long
+        self.free_run_intervals = 0
+        self.ended: str | None = None  # why the run ended early, if a peer left
         self.deadline_misses = 0
         self.miss_times: list[float] = []
         self._last_controls = None
@@ -211,13 +229,15 @@ class LockstepServer:
             self.link.setup_signing(signing_key)
 
     def _send_batch(self) -> None:
-        eng, ms = self.engine, self.mission
+        eng = self.engine
+        ms = eng.mission
         tr = eng.truth()
         us = eng.time_usec
         acc = px4_api.acceleration(tr.v, self._v_prev, eng.interval_us * 1e-6) if eng.k else (0.0, 0.0, 0.0)
         self._v_prev = tr.v
         # packed straight from the message arguments (no pymavlink objects: the same bytes)
-        batch = px4_api.lockstep_batch(us, tr, eng.measured(tr), acc, ms.vehicle.g, us % GPS_PERIOD_US == 0)
+        batch = px4_api.lockstep_batch(us, tr, eng.measured(tr), acc, ms.vehicle.g, us % GPS_PERIOD_US == 0,
+                                       self.hil)  # fmt: skip
         self.link.send_args(*batch)
         self._batch = batch
         if self.face is not None:
@@ -351,13 +371,18 @@ class LockstepServer:
             first = self.link.recv(min(left, 1.0))
             if first and self.link.allowed is None:  # commands only from whoever introduced itself
                 self.link.allowed = {(first[0].get_srcSystem(), first[0].get_srcComponent())}
+            if first and self.face is not None and self.transport == "tcp":
+                self.face.attach(first[0].get_srcSystem())  # the autopilot's system id (PX4: instance + 1)
         self.link.peer_types = None
         n_ticks = int(round(ms.duration_s * 1e6 / eng.interval_us)) + 1
+        px4_api.reset_saturation_counts()
         self._t0 = time.perf_counter()
         completed = False
         try:
-            self._send_batch()
-            self._loop(n_ticks)
+            first = self._free_run(n_ticks) if self.free_run else None
+            if first is None:
+                self._send_batch()
+            self._loop(n_ticks, first)
             completed = True
             if self.speed is not None:
                 # nothing answers the last batch, so nothing would notice it lost: repeat it
@@ -366,13 +391,19 @@ class LockstepServer:
                     self.link.send_args(*self._batch)
         except KeyboardInterrupt:
             pass  # stopped by a signal: the truth so far is still written
+        except ConnectionError as e:  # a TCP flight stack went away (PX4 stopped): the truth so far is written
+            self.log(f"sim-bridge: {e} at t = {eng.t:.3f} s")
+            self.ended = str(e)
         wall = time.perf_counter() - self._t0
         n = self.truth.trim()
+        epoch = eng.epoch_s if math.isfinite(eng.epoch_s) else None
         summary = {"sim_time_s": eng.t, "wall_time_s": wall, "link": self.link.stats.as_dict(),
                    "mode": "lockstep" if self.speed is None else f"real time ×{self.speed:g}",
                    "deadline_misses": self.deadline_misses, "intervals": max(n - 1, 0),
                    "deadline_miss_times_s": self.miss_times[:100], "completed": completed,
-                   "batches_resent": self.resends}  # fmt: skip
+                   "batches_resent": self.resends, "mission_epoch_s": epoch,
+                   "free_run_intervals": self.free_run_intervals, "ended": self.ended,
+                   "saturated": px4_api.saturation_counts()}  # fmt: skip
         if self.playout is not None:
             summary["playout"] = self.playout.stats.as_dict()
         if truth_log is not None:
@@ -380,13 +411,63 @@ class LockstepServer:
         self._close()
         return summary
 
-    def _loop(self, n_ticks: int) -> None:
-        ms, eng = self.mission, self.engine
-        for k in range(n_ticks):
+    def _poll_control(self) -> None:
+        """The control port: whoever flies the mission says when its t = 0 is (an autopilot
+        boots and takes off first), and gets a COMMAND_ACK."""
+        for msg in self.control.recv(0.0):
+            if msg.get_type() != "COMMAND_LONG" or msg.command != MAV_CMD_MISSION_EPOCH:
+                continue
+            epoch = msg.param1 * 1e-3
+            ok = math.isfinite(epoch) and epoch >= 0.0
+            if ok:
+                self.engine.set_epoch(epoch)
+                self.log(f"sim-bridge: mission t = 0 at simulated {epoch:.3f} s")
+            self.control.send(px4_api.mavlink.MAVLink_command_ack_message(
+                msg.command, 0 if ok else 2, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))  # fmt: skip
+
+    def _free_run(self, n_ticks: int):
+        """PX4's start-up: it answers nothing until its clock (driven by our HIL_SENSOR
+        stamps) has advanced, so the first intervals run unanswered, motors off, paced at
+        the wall clock × speed (like the simulators PX4 ships with), until its first
+        HIL_ACTUATOR_CONTROLS. Returns that message (None if the mission ended first);
+        the interval it answers is then stepped with it, in lockstep from there on."""
+        eng = self.engine
+        pace = self.speed or 1.0
+        t0 = time.perf_counter()
+        deadline = time.monotonic() + self.step_timeout_s + self.free_run_s
+        while eng.k < n_ticks - 1:
+            self._send_batch()
+            due = t0 + eng.k * eng.interval_us * 1e-6 / pace
+            while True:
+                for msg in self.link.recv(max(due - time.perf_counter(), 0.0)):
+                    if self._usable(msg):
+                        self.free_run_intervals = eng.k
+                        return msg
+                if time.perf_counter() >= due:
+                    break
+            if time.monotonic() > deadline:
+                raise PeerTimeout(f"no HIL_ACTUATOR_CONTROLS within {self.free_run_s + self.step_timeout_s:g} s "
+                                  f"of free-running (t = {eng.t:.3f} s)")  # fmt: skip
+            row = eng.step([0.0] * 4)
+            self.truth.step(row.f, row.rho, row.plant_saturated)
+            if self.control is not None and eng.k % CONTROL_POLL_INTERVALS == 0:
+                self._poll_control()
+        return None
+
+    def _loop(self, n_ticks: int, first=None) -> None:
+        eng = self.engine
+        ms = eng.mission
+        for k in range(eng.k, n_ticks):
+            if k % CONTROL_POLL_INTERVALS == 0 and self.control is not None:
+                self._poll_control()
+                ms = eng.mission
             if k == n_ticks - 1:
                 self.truth.step(eng.state.f, ms.faults.rho(eng.t), False)
                 break
-            if self.speed is None or k == 0:  # real time starts once the flight stack has answered once
+            if first is not None:
+                msg, first = first, None
+                self._t0 = time.perf_counter() - (k + 1) * eng.interval_us * 1e-6 / (self.speed or 1.0)
+            elif self.speed is None or k == 0:  # real time starts once the flight stack has answered once
                 msg = self._await_controls()
                 if k == 0:
                     self._t0 = time.perf_counter() - eng.interval_us * 1e-6 / (self.speed or 1.0)
@@ -405,5 +486,7 @@ class LockstepServer:
 
     def _close(self) -> None:
         self.link.close()
+        if self.control is not None:
+            self.control.close()
         if self.face is not None:
             self.face.close()

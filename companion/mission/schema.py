@@ -19,7 +19,7 @@ from companion.apf import APFGains, Obstacle
 from companion.controller import RHO_SOURCES, ControllerConfig
 from companion.estimation.wrench import WrenchGains
 from companion.ftc import FTCGains
-from companion.mission.model import Criteria, HeightLimit, Mission
+from companion.mission.model import Criteria, HeightLimit, Mission, Sensors
 from companion.position import PositionGains
 from companion.reference import FeasibleForce
 from companion.target import Segment, TargetPath
@@ -71,6 +71,17 @@ def integer(lo: int | None = None) -> Check:
             raise ValueError(f"must be an integer, got {type(v).__name__} {v!r}")
         if lo is not None and v < lo:
             raise ValueError(f"must be ≥ {lo}, got {v}")
+        return v
+
+    return check
+
+
+def integer_in(lo: int, hi: int) -> Check:
+    def check(v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"must be an integer, got {type(v).__name__} {v!r}")
+        if not lo <= v <= hi:
+            raise ValueError(f"must be between {lo} and {hi}, got {v}")
         return v
 
     return check
@@ -210,6 +221,36 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "att_tau_s": num(0.0),
         "gyro_tau_s": num(0.0),
     },
+    # the raw sensors' errors in HIL_SENSOR / HIL_GPS (companion.mission.model.Sensors)
+    "sensors": {
+        "enabled": boolean,
+        "accel_noise_density": num(0.0, 1.0),  # m/s²/√Hz
+        "accel_bias_mps2": num(0.0, 2.0),
+        "accel_bias_walk": num(0.0, 0.1),  # m/s² per √s
+        "accel_range_g": num(2.0, 64.0),
+        "gyro_noise_density": num(0.0, 0.1),  # rad/s/√Hz
+        "gyro_bias_radps": num(0.0, 0.5),
+        "gyro_bias_walk": num(0.0, 0.01),  # rad/s per √s
+        "gyro_range_dps": num(125.0, 8000.0),
+        "imu_bits": integer_in(8, 32),
+        "mag_noise_gauss": num(0.0, 0.5),
+        "mag_bias_gauss": num(0.0, 0.5),
+        "mag_resolution_gauss": num(0.0, 0.1),
+        "baro_noise_m": num(0.0, 100.0),
+        "baro_drift_m": num(0.0, 100.0),
+        "baro_drift_tau_s": num(0.0, lo_open=True),
+        "baro_resolution_pa": num(0.0, 100.0),
+        "baro_temp_noise_c": num(0.0, 10.0),
+        "baro_temp_resolution_c": num(0.0, 1.0),
+        "gps_noise_m": num(0.0, 100.0),
+        "gps_drift_m": num(0.0, 100.0),
+        "gps_alt_noise_m": num(0.0, 100.0),
+        "gps_alt_drift_m": num(0.0, 100.0),
+        "gps_drift_tau_s": num(0.0, lo_open=True),
+        "gps_vel_noise_mps": num(0.0, 10.0),
+        "gps_vz_noise_mps": num(0.0, 10.0),
+        "gps_satellites": integer_in(4, 60),
+    },
     "criteria": {
         "no_collision": boolean,
         "min_clearance_m": num(0.0),
@@ -219,6 +260,10 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "height_limits": vec(None, lambda r: r),
         "fault_window_max_z3_m": num(0.0, lo_open=True),
         "fault_window_max_z4": num(0.0, lo_open=True),
+        "min_surface_clearance_m": num(),
+        "trap_escaped": boolean,
+        "fault_estimate_tol": num(0.0, lo_open=True),
+        "fault_estimate_within_s": num(0.0, lo_open=True),
     },
     "start": {"position": vec(3, num())},
 }
@@ -526,6 +571,10 @@ def load_mission(path: str | Path) -> Mission:
         height_limits=tuple(hl),
         fault_window_max_z3_m=cr.get("fault_window_max_z3_m"),
         fault_window_max_z4=cr.get("fault_window_max_z4"),
+        min_surface_clearance_m=cr.get("min_surface_clearance_m"),
+        trap_escaped=cr.get("trap_escaped", False),
+        fault_estimate_tol=cr.get("fault_estimate_tol"),
+        fault_estimate_within_s=cr.get("fault_estimate_within_s", 2.0),
     )
     return Mission(
         name=ms.get("name", Path(path).stem),
@@ -542,4 +591,5 @@ def load_mission(path: str | Path) -> Mission:
         noise=NoiseModel(**c.get("noise", {})),
         criteria=criteria,
         start=c.get("start", {}).get("position", (0.0, 0.0, 0.0)),
+        sensors=Sensors(**c.get("sensors", {})),
     )

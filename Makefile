@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out
 
-.PHONY: demo test lint bench compare clean build
+.PHONY: demo test lint bench compare clean build browser sitl
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,8 +27,16 @@ demo: $(STAMP) build
 compare: $(STAMP)
 	$(BIN)/companion mission compare configs/missions/paper.toml
 
-test: $(STAMP) build lint
-	$(BIN)/python -m pytest
+# the report test's headless browser (Debian's chromium), installed where it is missing
+browser:
+	@scripts/ensure-chromium
+
+test: $(STAMP) build lint browser
+	$(BIN)/python -m pytest --ignore=tests/sitl
+
+# against the real autopilots: PX4 SITL from $$PX4_SITL_DIR or ../shared/sitl/px4
+sitl: $(STAMP) build
+	$(BIN)/python -m pytest tests/sitl -v
 
 lint: $(STAMP)
 	$(BIN)/ruff check companion sim_bridge tests bench

@@ -44,6 +44,7 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 import bench_campaign  # noqa: E402
 import bench_core  # noqa: E402
 import bench_link  # noqa: E402
+import bench_px4  # noqa: E402
 import bench_replay  # noqa: E402
 import bench_rotorpy  # noqa: E402  (rotorpy itself is imported only by its row)
 import bench_rss  # noqa: E402
@@ -239,6 +240,20 @@ def _udp(ctx: Context) -> list[Row]:
     r.extra = {"end_to_end_rtf": med_e2e, "end_to_end_runs": e2e,
                "split_us": {k: statistics.median(s[k] for s in splits) for k in splits[0]}}  # fmt: skip
     return [r]
+
+
+@group("px4")
+def _px4(ctx: Context) -> list[Row]:
+    """PX4 SIH at its fastest and the PX4-in-the-loop lockstep mission, back to back."""
+    sih = bench_px4.sih_speed(40.0, 5.0 if ctx.quick else 15.0)
+    ctx.progress(f"px4: SIH {sih['rtf']:.1f}× real time")
+    ls = bench_px4.lockstep_mission()
+    share = ", ".join(f"{k} {v:.2f}" for k, v in ls["cpu_per_wall"].items())
+    rows = [Row("px4_sih_rtf", "PX4 SIH (sihsim_quadx, speed factor 40)", "×", sih["rtf"], extra=sih),
+            at_least("px4_lockstep_mission_rtf", "paper-px4 mission, PX4 + sim-bridge + companion", "×",
+                     [ls["rtf"]], 4.0, note=f"CPU per wall s: {share}; / SIH {ls['rtf'] / sih['rtf']:.2f}",
+                     extra=ls)]  # fmt: skip
+    return rows
 
 
 @group("replay")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from dataclasses import replace
@@ -148,7 +149,66 @@ def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True, tl
     return r, m
 
 
+def cmd_mission_autopilot(a: argparse.Namespace) -> int:
+    """--autopilot px4: sim-bridge + a stock PX4 SITL + this companion in OFFBOARD, scored on the truth."""
+    from companion.autopilot.flight import FlightError
+    from companion.autopilot.orchestrate import AutopilotOptions, CannotFly, evaluate_autopilot, fly_px4
+    from companion.autopilot.px4 import Px4NotFound
+
+    for flag, bad in (("--in-process", a.in_process), ("--from-campaign", a.from_campaign),
+                      ("--signing-key", a.signing_key), ("--variant", a.variant != "improved")):  # fmt: skip
+        if bad:
+            print(f"companion: error: {flag} is not for --autopilot runs", file=sys.stderr)
+            return EXIT_USAGE
+    if not a.mission:
+        print("companion: error: MISSION.toml is required", file=sys.stderr)
+        return EXIT_USAGE
+    if a.speed is not None and not (a.speed > 0.0 and math.isfinite(a.speed)):
+        print(f"companion: error: --speed {a.speed:g}: a positive factor", file=sys.stderr)
+        return EXIT_USAGE
+    if not 0 <= a.instance <= 9:
+        print(f"companion: error: --instance {a.instance}: 0..9", file=sys.stderr)
+        return EXIT_USAGE
+    ms = _load(a.mission)
+    if a.seed is not None:
+        ms = replace(ms, seed=a.seed)
+    out = Path(a.out) if a.out else Path("out") / f"{ms.name}-{a.autopilot}"
+    opt = AutopilotOptions(a.autopilot, a.px4, a.instance, a.speed, out, a.seed, a.quiet,
+                           planner_uses_estimate=a.planner == "estimate")  # fmt: skip
+    try:
+        m, _ = fly_px4(a.mission, ms, opt, log=lambda s: print(s, file=sys.stderr, flush=True))
+    except (Px4NotFound, CannotFly) as e:
+        print(f"companion: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except FlightError as e:
+        print(f"companion: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print("companion: stopped by a signal; PX4 and sim-bridge stopped", file=sys.stderr)
+        return signals.exit_code()
+    checks = evaluate_autopilot(m, ms)
+    passed = all(ok for _, ok, _ in checks)
+    m["passed"] = passed
+    m["checks"] = [{"check": n, "passed": ok, "value": d} for n, ok, d in checks]
+    print(f"mission {ms.name} · autopilot {a.autopilot} ({m.get('px4_version')}) · seed {ms.seed}")
+    rows = [[k, json.dumps(m[k])] for k in ("min_surface_clearance_m", "min_clearance_per_obstacle_m",
+            "first_trap_time_s", "trap_escaped_time_s", "peak_height_m", "final_tracking_error_m",
+            "estimate_final", "estimate_onsets", "estimator_fault_events",
+            "mission_real_time_factor", "px4_ulog", "truth_log", "tlog")]  # fmt: skip
+    _print_table(["metric", "value"], rows)
+    print()
+    _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
+    print(f"\n{'PASSED' if passed else 'FAILED'}")
+    json_path = Path(a.json) if a.json else out / "metrics.json"
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(m, indent=2) + "\n")
+    print(f"metrics written to {json_path}")
+    return EXIT_OK if passed else EXIT_FAILED
+
+
 def cmd_mission_run(a: argparse.Namespace) -> int:
+    if a.autopilot is not None:
+        return cmd_mission_autopilot(a)
     row = None
     if a.from_campaign:
         from companion.campaign.cli import campaign_mission
@@ -447,6 +507,17 @@ def build_parser() -> argparse.ArgumentParser:
     from companion.campaign.cli import add_parser as add_campaign_parser
 
     run.add_argument("--from-campaign", metavar="ROWS:RUN", help=ROWSPEC_HELP)
+    run.add_argument("--autopilot", choices=("px4",),
+                     help="fly the mission with a real autopilot: starts sim-bridge and PX4 SITL (none_iris), "
+                     "takes off, flies the APF reference in OFFBOARD on the vehicle's clock, lands, and scores "
+                     "the flight on sim-bridge's truth (metrics.json in --out, default out/NAME-px4)")  # fmt: skip
+    run.add_argument("--px4", metavar="DIR", help="PX4 SITL build (bin/px4, etc/); default $PX4_SITL_DIR, else "
+                     "../shared/sitl/px4")  # fmt: skip
+    run.add_argument("--planner", choices=("estimate", "nominal"), default="estimate",
+                     help="--autopilot: bound the planner's force by the lift the live ρ̂ says is left (estimate, "
+                     "default) or by the nominal motors (nominal)")  # fmt: skip
+    run.add_argument("--instance", type=int, default=0,
+                     help="PX4 instance 0..9 (simulator TCP 4560+N, offboard UDP 14540+N)")  # fmt: skip
     run.set_defaults(func=cmd_mission_run)
 
     cmp_ = msub.add_parser(

@@ -1,0 +1,179 @@
+"""A stock PX4 SITL as a child process: where it is, what it needs from the mission's
+vehicle, and how it is started and stopped. No MAVLink here (see flight.py).
+
+PX4's SITL binary dispatches on its own name: rcS calls `px4-param`, `px4-commander`, …,
+which must be links to `px4` on the PATH. A copied tree may have lost those links
+(they arrive as 3-byte files holding "px4"), so PX4 is always started from a private
+runtime tree: a copy of the binary, real links for every command, and the tree's etc/.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.vehicle import VehicleParams, effectiveness_matrix, thrust_to_command
+from companion.wire import full_scale_thrust
+
+MODELS = {"none_iris": 10016, "sihsim_quadx": 10040}
+ENV_DIR = "PX4_SITL_DIR"
+
+
+class Px4NotFound(Exception):
+    """No PX4 SITL build where we looked; the message says where."""
+
+
+def locate(explicit: str | None) -> Path:
+    """DIR, else $PX4_SITL_DIR, else ../shared/sitl/px4 beside the repository or the
+    working directory."""
+    here = Path(__file__).resolve().parents[2]
+    tried: list[str] = []
+    cands: list[Path] = []
+    if explicit:
+        cands.append(Path(explicit))
+    elif os.environ.get(ENV_DIR):
+        cands.append(Path(os.environ[ENV_DIR]))
+    else:
+        cands += [here.parent / "shared" / "sitl" / "px4", Path.cwd().parent / "shared" / "sitl" / "px4"]
+    for c in cands:
+        tried.append(str(c))
+        if (c / "bin" / "px4").is_file() and (c / "etc" / "init.d-posix" / "rcS").is_file():
+            return c.resolve()
+    how = "--px4 DIR" if explicit else f"--px4 DIR or ${ENV_DIR}"
+    raise Px4NotFound(f"no PX4 SITL build (bin/px4 and etc/init.d-posix/rcS) in {', '.join(tried)}; give {how}")
+
+
+def runtime_tree(src: Path, into: Path) -> Path:
+    """bin/ with the px4 binary and a real link per px4-* command, etc/ linked to src's."""
+    b = into / "bin"
+    b.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(src / "bin" / "px4", b / "px4")
+    for f in (src / "bin").iterdir():
+        if not f.name.startswith("px4-"):
+            continue
+        dst = b / f.name
+        if dst.exists() or dst.is_symlink():
+            continue
+        if f.is_symlink() or f.stat().st_size <= 8:  # a link, or what is left of one
+            dst.symlink_to("px4")
+        else:
+            shutil.copy2(f, dst)  # px4-alias.sh and friends
+    etc = into / "etc"
+    if not etc.exists():
+        etc.symlink_to(src / "etc")
+    return into
+
+
+def hover_command(p: VehicleParams) -> float:
+    """The normalized motor command that holds the vehicle's weight: PX4's MPC_THR_HOVER."""
+    return thrust_to_command(p.m * p.g / len(p.rotors), full_scale_thrust(p), p.thrust_curve_k)
+
+
+def vehicle_params(p: VehicleParams) -> dict[str, float]:
+    """PX4 parameters that make its controllers fit the mission's vehicle: rotor geometry
+    and yaw moments for the control allocator (same order as the mission's rotor table),
+    the hover thrust, and the thrust curve."""
+    out: dict[str, float] = {"CA_ROTOR_COUNT": float(len(p.rotors)), "THR_MDL_FAC": p.thrust_curve_k,
+                             "MPC_THR_HOVER": round(hover_command(p), 4)}  # fmt: skip
+    for i, r in enumerate(p.rotors):
+        out[f"CA_ROTOR{i}_PX"] = r.x_frd_m
+        out[f"CA_ROTOR{i}_PY"] = r.y_frd_m
+        out[f"CA_ROTOR{i}_KM"] = p.c if r.spin == "ccw" else -p.c  # PX4: KM > 0 for a CCW rotor
+    assert len(effectiveness_matrix(p)[0]) == len(p.rotors)
+    return out
+
+
+# Flown by a companion with no RC and no ground station: those failsafes would fire at once.
+COMPANION_PARAMS: dict[str, float] = {
+    "COM_RC_IN_MODE": 4,  # no RC
+    "NAV_RCL_ACT": 0,  # no RC-loss action
+    "NAV_DLL_ACT": 0,  # no GCS-link-loss action
+    "COM_DISARM_PRFLT": 30,  # disarm after 30 s armed on the ground without take-off (default 10)
+    "COM_OF_LOSS_T": 1.0,  # offboard-loss failsafe after 1 s of vehicle time without setpoints
+    "COM_OBL_RC_ACT": 5,  # … then land (position mode needs RC)
+    "MIS_TAKEOFF_ALT": 2.5,
+    # height from the barometer alone: GPS altitude wanders by tenths of a metre within a minute
+    # (sim-bridge's u-blox model: σ 0.4 m) and, fused, pulled the estimate 0.4–0.5 m off the truth
+    "EKF2_GPS_CTRL": 5,  # GPS horizontal position and 3D velocity, not its altitude
+    # the APF reference climbs a trap at up to ≈ 6 m/s; PX4 clips its velocity setpoint at this
+    # (default 3 m/s), the vehicle then falls behind, breaks the reference's leash and the climb
+    # restarts from below: let PX4 fly the climb the planner asks for
+    "MPC_Z_VEL_MAX_UP": 6.0,
+}
+
+
+@dataclass
+class Px4Process:
+    """A running PX4 SITL; `stop()` ends it (SIGINT first, as PX4 expects)."""
+
+    proc: subprocess.Popen
+    workdir: Path
+    stdout_path: Path
+    instance: int
+    _tmp: tempfile.TemporaryDirectory | None = None
+    lines: list[str] = field(default_factory=list)
+
+    def output(self) -> str:
+        try:
+            return self.stdout_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def ulog_path(self) -> Path | None:
+        m = re.findall(r"Opened full log file: (\S+\.ulg)", self.output())
+        return (self.workdir / m[-1]).resolve() if m else None
+
+    def messages(self, pattern: str = r"(WARN|ERROR) ") -> list[str]:
+        """PX4's own warnings and errors, minus the ones this trimmed build always prints."""
+        noise = ("not found", "wrong type", "param 65535 invalid", "LED: open", "UXRCE", "GYRO_FFT",
+                 "FlightTaskTransition")  # fmt: skip
+        rx = re.compile(pattern)
+        return [ln.strip() for ln in self.output().splitlines() if rx.search(ln) and not any(n in ln for n in noise)]
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        if self.proc.poll() is None:
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.killpg(self.proc.pid, sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    self.proc.wait(timeout=timeout_s if sig != signal.SIGKILL else None)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+        return self.proc.returncode
+
+
+def start(src: Path, model: str, instance: int, workdir: Path, params: dict[str, float],
+          speed: float | None = None) -> Px4Process:  # fmt: skip
+    """Start PX4 SITL MODEL as instance N with PARAMS set at start (PX4_PARAM_*)."""
+    if model not in MODELS:
+        raise ValueError(f"unknown PX4 model {model!r} ({', '.join(MODELS)})")
+    tmp = tempfile.TemporaryDirectory(prefix="px4-runtime-")
+    root = runtime_tree(src, Path(tmp.name))
+    workdir.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env.update({"PX4_SYS_AUTOSTART": str(MODELS[model]), "PX4_SIM_MODEL": model})
+    if speed is not None and math.isfinite(speed):
+        env["PX4_SIM_SPEED_FACTOR"] = f"{speed:g}"
+    for k, v in params.items():
+        env[f"PX4_PARAM_{k}"] = f"{v:g}" if isinstance(v, float) else str(v)
+    out = workdir / "px4.out"
+    fh = out.open("w")
+    proc = subprocess.Popen([str(root / "bin" / "px4"), "-d", "-i", str(instance), "-w", str(workdir),
+                             str(root / "etc")], cwd=workdir, env=env, stdin=subprocess.DEVNULL, stdout=fh,
+                            stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+    fh.close()
+    return Px4Process(proc, workdir, out, instance, tmp)
+

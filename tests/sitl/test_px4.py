@@ -1,0 +1,108 @@
+"""Against the real PX4 SITL (../shared/sitl/px4, or $PX4_SITL_DIR): `make sitl` runs these,
+`make test` does not. Each test starts sim-bridge and PX4, flies, stops them, and judges
+the flight on sim-bridge's truth log."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.autopilot import px4 as px4_sitl
+from companion.autopilot.orchestrate import AutopilotOptions, Px4Session
+from companion.mission.schema import load_mission
+
+ROOT = Path(__file__).resolve().parents[2]
+REALISTIC = ROOT / "configs" / "missions" / "paper-realistic.toml"
+PX4_MISSION = ROOT / "configs" / "missions" / "paper-px4.toml"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def px4_build() -> Path:
+    return px4_sitl.locate(None)  # Px4NotFound fails the module with where it looked
+
+
+def test_boots_hovers_at_5_m_and_lands_without_hopping(tmp_path: Path) -> None:
+    ms = load_mission(REALISTIC)
+    opt = AutopilotOptions(out_dir=tmp_path, instance=3, takeoff_alt_m=5.0, quiet=True)
+    with Px4Session(str(REALISTIC), ms, opt, log=lambda s: None) as ses:
+        fl = ses.flight
+        fl.connect()
+        fl.ready()
+        fl.arm_and_take_off()
+        t_up = fl.clock.s
+        fl.sleep(10.0)
+        t_hold_end = fl.clock.s
+        fl.land()
+        t_disarmed = fl.clock.s
+        fl.sleep(2.0)
+    z = np.load(ses.truth_path)
+    t, h = z["t"], z["x"][:, 2]
+    out = ses.px4.output()
+    # a clean boot: no stale sensor, no timestamp error, no pre-arm failure after the first seconds
+    assert "STALE" not in out
+    assert "timestamp error" not in out
+    late = [m for m in ses.px4.messages() if "Preflight Fail" in m]
+    assert len(late) <= 2, late  # PX4 reports its estimator's heading alignment once or twice at boot
+    hold = (t >= t_up) & (t <= t_hold_end)
+    assert t_hold_end - t_up >= 10.0
+    assert np.abs(h[hold] - 5.0).max() < 0.3, f"height in the hold {h[hold].min():.3f}..{h[hold].max():.3f} m"
+    # landed: from the first touchdown on, it stays down (no hop above 5 cm) until disarmed
+    down = np.where((t > t_hold_end) & (h < 0.02))[0]
+    assert len(down), "never touched down"
+    after = (t >= t[down[0]]) & (t <= t_disarmed + 2.0)
+    assert h[after].max() < 0.05, f"hopped to {h[after].max():.3f} m after touchdown"
+    assert t_disarmed - t[down[0]] < 5.0, "landing not detected within 5 s of touchdown"
+
+
+def _mission(tmp_path: Path, *extra: str) -> tuple[int, dict, str]:
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run", str(PX4_MISSION), "--autopilot",
+                        "px4", "--instance", "4", "--out", str(out), *extra],
+                       capture_output=True, text=True, timeout=540)  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+    return p.returncode, m, p.stdout + p.stderr
+
+
+def test_paper_px4_mission_flies_in_lockstep(tmp_path: Path) -> None:
+    rc, m, text = _mission(tmp_path)
+    assert rc == 0, text[-3000:]
+    # the fault ρ3 = 0.6 at 15 s: the published estimate (read back from the tlog) within 0.1 within 2 s,
+    # one fault report, on motor 3
+    (onset,) = m["estimate_onsets"]
+    assert onset["settle_s"] is not None and onset["settle_s"] <= 2.0
+    assert abs(m["estimate_final"][2] - 0.6) < 0.1 and all(abs(m["estimate_final"][i] - 1.0) < 0.1 for i in (0, 1, 3))
+    assert [e["motor"] for e in m["estimator_fault_events"]] == [3]
+    assert m["setpoint_latency_ms"]["median"] < 50.0
+    assert not m["collided"]
+    assert m["min_surface_clearance_m"] >= 0.3
+    assert m["first_trap_time_s"] is not None and m["trap_escaped_time_s"] is not None
+    assert m["final_tracking_error_m"] < 0.5
+    assert m["px4_ulog"] and Path(m["px4_ulog"]).is_file()
+    assert m["mission_real_time_factor"] > 1.0
+
+
+def test_paper_px4_mission_flies_in_real_time(tmp_path: Path) -> None:
+    rc, m, text = _mission(tmp_path, "--speed", "1")
+    assert rc == 0, text[-3000:]
+    assert not m["collided"] and m["min_surface_clearance_m"] >= 0.3
+    assert m["final_tracking_error_m"] < 0.5
+    assert 0.9 < m["mission_real_time_factor"] < 1.1
+
+
+def test_same_mission_without_the_fault_reports_none(tmp_path: Path) -> None:
+    from conftest import mission_variant
+
+    with mission_variant(PX4_MISSION, "rho = [1.0, 1.0, 0.6, 1.0]", "rho = [1.0, 1.0, 1.0, 1.0]", "px4_no_fault") as f:
+        out = tmp_path / "run"
+        p = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run", str(f), "--autopilot", "px4",
+                            "--instance", "4", "--out", str(out)], capture_output=True, text=True,
+                           timeout=540)  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["estimator_fault_events"] == [], p.stderr[-2000:]
+    assert all(abs(x - 1.0) < 0.05 for x in m["estimate_final"])
+    assert not m["collided"]

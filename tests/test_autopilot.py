@@ -1,0 +1,164 @@
+"""The autopilot orchestration's pure parts and its start-up protocol, without a real
+autopilot (the real PX4 flights are in tests/sitl, run by `make sitl`)."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import free_port
+
+from companion.autopilot import px4 as px4_sitl
+from companion.autopilot.flight import px4_mode_name
+from companion.autopilot.orchestrate import CannotFly, check_vehicle
+from companion.mission.schema import load_mission
+from companion.vehicle import effectiveness_matrix
+from sim_bridge.faults import DisturbanceSchedule, DisturbanceWindow, FaultSchedule, FaultWindow, shifted
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSIONS = ROOT / "configs" / "missions"
+
+
+def test_runtime_tree_turns_flattened_links_back_into_links(tmp_path: Path) -> None:
+    src = tmp_path / "px4"
+    (src / "bin").mkdir(parents=True)
+    (src / "etc" / "init.d-posix").mkdir(parents=True)
+    (src / "etc" / "init.d-posix" / "rcS").write_text("#!/bin/sh\n")
+    (src / "bin" / "px4").write_bytes(b"\x7fELF" + b"\0" * 100)
+    (src / "bin" / "px4-param").write_text("px4")  # a link that a copy flattened
+    (src / "bin" / "px4-alias.sh").write_text("#!/bin/sh\n" + "alias x=y\n" * 10)
+    assert px4_sitl.locate(str(src)) == src.resolve()
+    rt = px4_sitl.runtime_tree(src, tmp_path / "rt")
+    assert (rt / "bin" / "px4-param").is_symlink() and os.readlink(rt / "bin" / "px4-param") == "px4"
+    assert not (rt / "bin" / "px4-alias.sh").is_symlink()
+    assert (rt / "etc" / "init.d-posix" / "rcS").is_file()
+
+
+def test_locate_names_where_it_looked(tmp_path: Path) -> None:
+    with pytest.raises(px4_sitl.Px4NotFound, match=str(tmp_path)):
+        px4_sitl.locate(str(tmp_path))
+
+
+def test_vehicle_params_follow_the_mission_rotors() -> None:
+    ms = load_mission(MISSIONS / "paper-px4.toml")
+    p = px4_sitl.vehicle_params(ms.vehicle)
+    L = effectiveness_matrix(ms.vehicle)
+    for i, r in enumerate(ms.vehicle.rotors):
+        assert (p[f"CA_ROTOR{i}_PX"], p[f"CA_ROTOR{i}_PY"]) == (r.x_frd_m, r.y_frd_m)
+        # PX4's KM > 0 is a CCW rotor, whose drag torque yaws the body the other way (L's yaw row)
+        assert math.copysign(1.0, p[f"CA_ROTOR{i}_KM"]) == -math.copysign(1.0, L[3][i])
+    # hover: four motors at the hover command carry the weight (linear curve, 4 N each)
+    assert p["MPC_THR_HOVER"] == pytest.approx(0.55 * 9.81 / 4 / 4.0, abs=1e-4)
+
+
+def test_vehicles_px4_cannot_fly_are_refused_with_the_reason() -> None:
+    with pytest.raises(CannotFly, match="f_max = inf"):
+        check_vehicle(load_mission(MISSIONS / "paper.toml"))
+    check_vehicle(load_mission(MISSIONS / "paper-px4.toml"))
+
+
+def test_paper_toml_under_px4_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run", str(MISSIONS / "paper.toml"),
+                        "--autopilot", "px4", "--out", str(tmp_path)], capture_output=True, text=True,
+                       timeout=60)  # fmt: skip
+    assert p.returncode == 2
+    lines = [ln for ln in p.stderr.splitlines() if "fast path" not in ln]
+    assert len(lines) == 1 and "f_max = inf" in lines[0], p.stderr
+
+
+def test_no_px4_build_is_exit_2(tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run", str(MISSIONS / "paper-px4.toml"),
+                        "--autopilot", "px4", "--px4", str(tmp_path / "none"), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert p.returncode == 2
+    lines = [ln for ln in p.stderr.splitlines() if "fast path" not in ln]
+    assert len(lines) == 1 and "no PX4 SITL build" in lines[0], p.stderr
+
+
+def test_mode_names() -> None:
+    assert px4_mode_name(6 << 16) == "OFFBOARD"
+    assert px4_mode_name((4 << 16) | (3 << 24)) == "AUTO.LOITER"
+    assert px4_mode_name((4 << 16) | (6 << 24)) == "AUTO.LAND"
+
+
+def test_shifted_schedules_meet_the_vehicle_at_the_same_mission_time() -> None:
+    f = FaultSchedule((FaultWindow(15.0, 20.0, (1.0, 1.0, 0.6, 1.0)),))
+    d = DisturbanceSchedule((DisturbanceWindow("force", 5.0, 20.0, (1.0, 0.0, 0.0), 2.0, 0.3),))
+    e = 12.345
+    fs, ds = shifted(f, d, e)
+    for t in (0.0, 14.99, 15.0, 17.0, 19.999, 20.0, 30.0):
+        assert fs.rho(t + e) == f.rho(t)
+    for t in (4.0, 6.0, 10.5, 19.0):
+        assert ds.at(t + e).force[0] == pytest.approx(d.at(t).force[0], abs=1e-12)
+
+
+def _fake_px4_session(port: int, answer_after_us: int, control: int | None = None, epoch_ms: float = 0.0):
+    """A PX4-like flight stack: heartbeat first, no answer until its clock (the sensor
+    stamps) has passed answer_after_us, then one HIL_ACTUATOR_CONTROLS per batch."""
+    sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.robust_parsing = True
+    sock.sendall(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0,
+                                                   3).pack(mav))  # fmt: skip
+    stamps: list[int] = []
+    sent_epoch = False
+    while True:
+        try:
+            data = sock.recv(65536)
+        except ConnectionResetError:  # sim-bridge closed with our last answer unread
+            break
+        if not data:
+            break
+        for msg in mav.parse_buffer(data) or []:
+            if msg.get_type() != "HIL_SENSOR":
+                continue
+            stamps.append(msg.time_usec)
+            if control is not None and not sent_epoch and msg.time_usec >= 500_000:
+                cs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                cs.sendto(mavlink.MAVLink_command_long_message(1, 200, 31010, 0, epoch_ms, 0, 0, 0, 0, 0, 0)
+                          .pack(mav), ("127.0.0.1", control))  # fmt: skip
+                cs.close()
+                sent_epoch = True
+            if msg.time_usec >= answer_after_us:
+                sock.sendall(mavlink.MAVLink_hil_actuator_controls_message(
+                    msg.time_usec, [0.0] * 16, 0, 1).pack(mav))  # fmt: skip
+    sock.close()
+    return stamps
+
+
+def test_sim_bridge_free_runs_until_px4_answers_then_locks_step(tmp_path: Path) -> None:
+    port = free_port(socket.SOCK_STREAM)
+    control = free_port()
+    truth = tmp_path / "t.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "serve", str(MISSIONS / "paper-px4.toml"),
+                             "--tcp", "--instance", str(port - 4560), "--duration", "2", "--no-gcs", "--truth-log",
+                             str(truth), "--control", f"udp:127.0.0.1:{control}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert f"lockstep on tcp {port}" in proc.stdout.readline()
+        stamps = _fake_px4_session(port, 160_000, control, epoch_ms=1000.0)
+        assert proc.wait(timeout=30) == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # never the same stamp twice (PX4 rejects a repeated timestamp), strictly increasing, 4 ms apart
+    assert all(b - a == 4000 for a, b in zip(stamps, stamps[1:])), stamps[:50]
+    assert stamps[0] == 0 and stamps[-1] == 2_000_000
+    import json
+
+    import numpy as np
+
+    z = np.load(truth)
+    meta = json.loads(str(z["meta"]))
+    assert meta["free_run_intervals"] == 40  # 0.16 s unanswered at 250 Hz
+    assert meta["mission_epoch_s"] == 1.0
+    # ρ follows the mission clock from the epoch: motor 3 at 0.6 from mission t = 15 s, i.e. never in 2 s
+    assert (z["rho"] == 1.0).all()

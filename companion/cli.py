@@ -174,7 +174,7 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
         ms = replace(ms, seed=a.seed)
     out = Path(a.out) if a.out else Path("out") / f"{ms.name}-{a.autopilot}"
     opt = AutopilotOptions(a.autopilot, a.px4, a.instance, a.speed, out, a.seed, a.quiet,
-                           planner_uses_estimate=a.planner == "estimate")  # fmt: skip
+                           planner_uses_estimate=a.planner == "estimate", client=a.client)  # fmt: skip
     try:
         m, _ = fly_px4(a.mission, ms, opt, log=lambda s: print(s, file=sys.stderr, flush=True))
     except (Px4NotFound, CannotFly) as e:
@@ -516,6 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--planner", choices=("estimate", "nominal"), default="estimate",
                      help="--autopilot: bound the planner's force by the lift the live ρ̂ says is left (estimate, "
                      "default) or by the nominal motors (nominal)")  # fmt: skip
+    run.add_argument("--client", choices=("pymavlink", "mavsdk"), default="pymavlink",
+                     help="--autopilot px4: the OFFBOARD client (pymavlink, default: less CPU and latency; mavsdk: "
+                     "MAVSDK's Action/Offboard/Telemetry, raw telemetry through MavlinkDirect)")  # fmt: skip
     run.add_argument("--instance", type=int, default=0,
                      help="PX4 instance 0..9 (simulator TCP 4560+N, offboard UDP 14540+N)")  # fmt: skip
     run.set_defaults(func=cmd_mission_run)

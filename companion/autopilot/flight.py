@@ -172,7 +172,8 @@ class Px4Offboard:
             fields = self.adapter.feed(msg)
             if fields is not None:
                 self.state = decode_state(fields)
-                self.state_new = True
+                # the reference reads position and velocity: a new one is what a setpoint answers
+                self.state_new = self.state_new or kind == "LOCAL_POSITION_NED"
 
     def _heartbeat(self, msg) -> None:
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -51,6 +51,7 @@ class AutopilotOptions:
     takeoff_alt_m: float = 2.5
     estimate: bool = True  # run the live effectiveness estimate and publish it
     planner_uses_estimate: bool = True  # … and bound the planner's force by the lift it says is left
+    client: str = "pymavlink"  # the OFFBOARD client: "pymavlink" (flight.Px4Offboard) or "mavsdk" (mavsdk_flight)
 
 
 def check_vehicle(ms: Mission) -> None:
@@ -149,10 +150,14 @@ class Px4Session:
                                        stdin=subprocess.DEVNULL, env=env)  # fmt: skip
             sb_out.close()
             self.epoch = Epoch(self.control_port)
-            self.flight = Px4Offboard(self.ms, ("127.0.0.1", 14540 + opt.instance),
-                                      tlog_path=str(self.out / "session.tlog"),
-                                      log=(lambda s: None) if opt.quiet else self.log,
-                                      takeoff_alt_m=opt.takeoff_alt_m)  # fmt: skip
+            cls: type = Px4Offboard
+            if opt.client == "mavsdk":
+                from companion.autopilot.mavsdk_flight import MavsdkPx4Offboard
+
+                cls = MavsdkPx4Offboard
+            self.flight = cls(self.ms, ("127.0.0.1", 14540 + opt.instance), tlog_path=str(self.out / "session.tlog"),
+                              log=(lambda s: None) if opt.quiet else self.log,
+                              takeoff_alt_m=opt.takeoff_alt_m)  # fmt: skip
             self.flight.on_start = self.epoch
             if opt.estimate:
                 from companion.estimation.live import LiveEstimator
@@ -189,6 +194,7 @@ class Px4Session:
         ulog = px4.ulog_path() if px4 is not None else None
         return {
             "autopilot": "px4",
+            "autopilot_client": self.opt.client,
             "px4_version": rec.autopilot_version,
             "px4_messages": px4.messages() if px4 is not None else [],
             "px4_ulog": str(ulog) if ulog else None,

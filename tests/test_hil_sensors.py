@@ -174,7 +174,7 @@ def _touchdown(plant: QuadrotorPlant, s: PlantState, thrust, n: int):
         acc = px4_api.acceleration(v, v_prev, DT)
         v_prev = v
         q = (s.x[6], s.x[7], s.x[8], s.x[9])
-        fz.append(px4_api.hil_sensor_args(0, q, s.x[10:13], acc, 488.0, G)[3])
+        fz.append(px4_api.hil_sensor_args(0, q, tuple(s.x[10:13]), acc, 488.0, G)[3])
         z.append(s.x[2])
     return np.array(fz), np.array(z), impacts, s
 

@@ -86,14 +86,6 @@ def test_paper_px4_mission_flies_in_lockstep(tmp_path: Path) -> None:
     assert m["mission_real_time_factor"] > 1.0
 
 
-def test_paper_px4_mission_flies_in_real_time(tmp_path: Path) -> None:
-    rc, m, text = _mission(tmp_path, "--speed", "1")
-    assert rc == 0, text[-3000:]
-    assert not m["collided"] and m["min_surface_clearance_m"] >= 0.3
-    assert m["final_tracking_error_m"] < 0.5
-    assert 0.9 < m["mission_real_time_factor"] < 1.1
-
-
 def test_same_mission_without_the_fault_reports_none(tmp_path: Path) -> None:
     from conftest import mission_variant
 

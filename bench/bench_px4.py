@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "configs" / "missions" / "paper-px4.toml"
 
 
-def sih_speed(speed_factor: float = 40.0, seconds: float = 15.0, instance: int = 5) -> dict:
+def sih_speed(speed_factor: float = 40.0, seconds: float = 15.0, instance: int = 5, warmup_s: float = 5.0) -> dict:
     """PX4 SIH's speed: vehicle seconds per wall second over `seconds` after its first state."""
     src = px4_sitl.locate(None)
     with tempfile.TemporaryDirectory(prefix="bench-sih-") as tmp:
@@ -50,6 +50,10 @@ def sih_speed(speed_factor: float = 40.0, seconds: float = 15.0, instance: int =
                     clock.see(m)
             if clock.s < 0.0:
                 raise RuntimeError("PX4 SIH sent nothing with a time_boot_ms within 60 s")
+            warm = time.monotonic() + warmup_s  # past its start-up scripts
+            while time.monotonic() < warm:
+                for m in ep.recv(0.05):
+                    clock.see(m)
             w0, v0 = time.monotonic(), clock.s
             while time.monotonic() - w0 < seconds:
                 for m in ep.recv(0.05):

@@ -162,3 +162,20 @@ def test_sim_bridge_free_runs_until_px4_answers_then_locks_step(tmp_path: Path) 
     assert meta["mission_epoch_s"] == 1.0
     # ρ follows the mission clock from the epoch: motor 3 at 0.6 from mission t = 15 s, i.e. never in 2 s
     assert (z["rho"] == 1.0).all()
+
+
+def test_offboard_planner_bounds_the_force_by_the_estimated_lift_and_records_each_step() -> None:
+    from companion.autopilot.flight import FlightRecord, OffboardPlanner
+    from companion.state import VehicleState
+
+    ms = load_mission(MISSIONS / "paper-px4.toml")
+    s = VehicleState(0.0, (0.0, 0.0, 2.5), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    fed, nominal = OffboardPlanner(ms, FlightRecord()), OffboardPlanner(ms, FlightRecord(), uses_estimate=False)
+    rho = [1.0, 1.0, 0.6, 1.0]
+    for k in range(3):
+        a = fed.step(0.02 * k, s, rho, [0.01] * 4)
+        b = nominal.step(0.02 * k, s, rho, [0.01] * 4)
+    assert fed.f_total_max == pytest.approx(0.8 * 4.0 * 3.6) and nominal.f_total_max == pytest.approx(0.8 * 4.0 * 4)
+    assert len(fed.rec.t) == 3 and fed.rec.rho_hat[-1] == rho and fed.rec.f_total_max[-1] == fed.f_total_max
+    # from a hover at 2.5 m the reference climbs to the target height: up is negative z in NED
+    assert a[1][2] < 0.0 and b[1][2] < 0.0

@@ -92,6 +92,44 @@ class FlightRecord:
     link: dict = field(default_factory=dict)
 
 
+class OffboardPlanner:
+    """The APF reference of an autopilot-flown mission, one step per new state (pure): the
+    force bound from the live ρ̂ (the lift the motors have left) or the nominal motors, the
+    reference propagated over the vehicle-time step, and the step recorded. Both OFFBOARD
+    clients (pymavlink here, MAVSDK in mavsdk_flight) fly through it."""
+
+    def __init__(self, mission: Mission, rec: FlightRecord, uses_estimate: bool = True) -> None:
+        P, C = mission.vehicle, mission.controller
+        self.ms, self.rec, self.uses_estimate = mission, rec, uses_estimate
+        self.ref = ReferenceGenerator(P.m, P.K, P.g, mission.obstacles, C.apf, C.repulsion_form, C.limits, C.leash_m)
+        self.frac = C.limits.thrust_frac
+        self.f_total_max = self.frac * len(P.rotors) * P.f_max
+        self.t_last: float | None = None
+
+    def step(self, t: float, s, rho: list[float] | None = None,
+             sd: list[float] | None = None) -> tuple[tuple[float, ...], tuple[float, ...]]:  # fmt: skip
+        """The setpoint (position, velocity; NED) answering state s at mission time t."""
+        if self.t_last is not None:
+            self.ref.propagate(t - self.t_last)
+        self.t_last = t
+        tgt = self.ms.target.at(t)
+        r = self.rec
+        if rho is not None:
+            if self.uses_estimate:
+                self.f_total_max = self.frac * self.ms.vehicle.f_max * sum(rho)
+            r.rho_hat.append(rho)
+            r.rho_sd.append(sd or [])
+        self.ref.force_update(s.p, s.v, tgt.p, tgt.v, tgt.a, self.f_total_max)
+        out = self.ref.output()
+        r.t.append(t)
+        r.p.append(s.p)
+        r.p_d.append(out.p_d)
+        r.p_target.append(tgt.p)
+        r.trapped.append(bool(out.trapped))
+        r.f_total_max.append(self.f_total_max)
+        return frames.enu_to_ned(out.p_d), frames.enu_to_ned(out.v_d)
+
+
 class VehicleClock:
     """The autopilot's time from what it sends: the newest time_boot_ms seen (s)."""
 
@@ -139,8 +177,6 @@ class Px4Offboard:
         self.estimator = None
         self.planner_uses_estimate = True
         self.publish_period_s = 0.1
-        P, C = mission.vehicle, mission.controller
-        self.ref = ReferenceGenerator(P.m, P.K, P.g, mission.obstacles, C.apf, C.repulsion_form, C.limits, C.leash_m)
 
     # -- link ------------------------------------------------------------------------
     def _pump(self, timeout_s: float) -> None:
@@ -349,10 +385,8 @@ class Px4Offboard:
         if self.on_start is not None:
             self.on_start(t0)
         self._event("mission t = 0")
-        P = self.ms.vehicle
-        frac = self.ms.controller.limits.thrust_frac
-        f_total_max = frac * len(P.rotors) * P.f_max
         est = self.estimator
+        planner = OffboardPlanner(self.ms, self.rec, self.planner_uses_estimate)
         next_pub = 0.0
         t_last = None
         period = 1.0 / self.rate_hz
@@ -365,24 +399,15 @@ class Px4Offboard:
                 continue
             if t > duration_s:
                 break
-            s = self.state
-            if t_last is not None:
-                self.ref.propagate(t - t_last)
             t_last = t
-            tgt = self.ms.target.at(t)
+            rho = sd = None
             if est is not None:
                 rho, sd, _ = est.estimate()
-                if self.planner_uses_estimate:  # the lift margin the motors have left
-                    f_total_max = frac * P.f_max * sum(rho)
                 if t >= next_pub:
                     for m in est.messages(int(self.clock.s * 1000)):
                         self.send(m)
                     next_pub = t + self.publish_period_s
-                self.rec.rho_hat.append(rho)
-                self.rec.rho_sd.append(sd)
-            self.ref.force_update(s.p, s.v, tgt.p, tgt.v, tgt.a, f_total_max)
-            out = self.ref.output()
-            pn, vn = frames.enu_to_ned(out.p_d), frames.enu_to_ned(out.v_d)
+            pn, vn = planner.step(t, self.state, rho, sd)
             now_ms = int(self.clock.s * 1000)
             self.send(mavlink.MAVLink_set_position_target_local_ned_message(
                 now_ms, *self.target, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_YAW,
@@ -390,13 +415,6 @@ class Px4Offboard:
             if len(self._sent) > 512:
                 self._sent.clear()
             self._sent[_f32(pn)] = now_ms
-            r = self.rec
-            r.t.append(t)
-            r.p.append(s.p)
-            r.p_d.append(out.p_d)
-            r.p_target.append(tgt.p)
-            r.trapped.append(bool(out.trapped))
-            r.f_total_max.append(f_total_max)
             if progress is not None and t >= next_progress:
                 progress(t)
                 next_progress = t + 1.0

@@ -47,10 +47,9 @@ from types import SimpleNamespace
 
 from companion import frames
 from companion.adapter import TelemetryAdapter
-from companion.autopilot.flight import STREAMS, FlightError, FlightRecord, VehicleClock
+from companion.autopilot.flight import STREAMS, FlightError, FlightRecord, OffboardPlanner, VehicleClock
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
-from companion.reference import ReferenceGenerator
 from companion.tlog import TlogWriter
 from companion.wire import decode_state
 
@@ -173,8 +172,6 @@ class MavsdkPx4Offboard:
         self._rx: dict[str, int] = {}
         self._bad_json = 0
         self.system = self.action = self.offboard = self.telemetry = self.direct = self.info = None
-        P, C = mission.vehicle, mission.controller
-        self.ref = ReferenceGenerator(P.m, P.K, P.g, mission.obstacles, C.apf, C.repulsion_form, C.limits, C.leash_m)
         self.version = mavsdk.__version__
         mavsdk.log_subscribe(self._mavsdk_log)
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
@@ -521,10 +518,8 @@ class MavsdkPx4Offboard:
             self.on_start(t0)
         with self._cv:
             self._event("mission t = 0")
-        P = self.ms.vehicle
-        frac = self.ms.controller.limits.thrust_frac
-        f_total_max = frac * len(P.rotors) * P.f_max
         est = self.estimator
+        planner = OffboardPlanner(self.ms, self.rec, self.planner_uses_estimate)
         next_pub = 0.0
         t_last = None
         period = 1.0 / self.rate_hz
@@ -539,33 +534,17 @@ class MavsdkPx4Offboard:
                 continue
             if t > duration_s:
                 break
-            if t_last is not None:
-                self.ref.propagate(t - t_last)
             t_last = t
-            tgt = self.ms.target.at(t)
+            rho = sd = None
             if est is not None:  # fed up to the previous setpoint (the rest waits for after this one)
                 rho, sd, _ = est.estimate()
-                pub = est.messages(int(self.clock.s * 1000)) if t >= next_pub else []
-                if self.planner_uses_estimate:  # the lift margin the motors have left
-                    f_total_max = frac * P.f_max * sum(rho)
-                if pub:
-                    for m in pub:
+                if t >= next_pub:
+                    for m in est.messages(int(self.clock.s * 1000)):
                         self.publish(m)
                     next_pub = t + self.publish_period_s
-                self.rec.rho_hat.append(rho)
-                self.rec.rho_sd.append(sd)
-            self.ref.force_update(s.p, s.v, tgt.p, tgt.v, tgt.a, f_total_max)
-            out = self.ref.output()
-            pn, vn = frames.enu_to_ned(out.p_d), frames.enu_to_ned(out.v_d)
+            pn, vn = planner.step(t, s, rho, sd)
             self._setpoint(pn, vn)
             self.sent.append((s_usec, pos_ms, self.clock.s, *pn))
-            r = self.rec
-            r.t.append(t)
-            r.p.append(s.p)
-            r.p_d.append(out.p_d)
-            r.p_target.append(tgt.p)
-            r.trapped.append(bool(out.trapped))
-            r.f_total_max.append(f_total_max)
             if progress is not None and t >= next_progress:
                 progress(t)
                 next_progress = t + 1.0

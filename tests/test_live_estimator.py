@@ -36,7 +36,7 @@ VEHICLE = load_mission(ROOT / "configs" / "missions" / "paper-realistic.toml").v
 
 def _replay(path: Path, est: LiveEstimator, every_s: float = 0.05, keep=None) -> list[tuple]:
     """Feed a tlog through `est`; [(autopilot time, ρ̂, σ)] sampled every `every_s`."""
-    log = mavutil.mavlink_connection(str(path), dialect="common")
+    log = mavutil.mavlink_connection(str(path))  # the default dialect: passing one would change it for all
     out, nxt = [], None
     while (m := log.recv_match()) is not None:
         if m.get_type() == "BAD_DATA" or (keep is not None and not keep(m)):

@@ -298,7 +298,7 @@ def published_estimate(tlog: Path, t0_vehicle_s: float) -> tuple[np.ndarray, np.
     from pymavlink import mavutil  # type: ignore[import-untyped]
 
     rows: dict[int, list[float]] = {}
-    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    log = mavutil.mavlink_connection(str(tlog))  # the default dialect (a dialect= argument is process-wide)
     while (msg := log.recv_match(type="NAMED_VALUE_FLOAT")) is not None:
         if (msg.get_srcSystem(), msg.get_srcComponent()) != (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER):
             continue

@@ -33,7 +33,8 @@ def test_boots_hovers_at_5_m_and_lands_without_hopping(tmp_path: Path) -> None:
         fl = ses.flight
         fl.connect()
         fl.ready()
-        fl.arm_and_take_off()
+        fl.arm_and_take_off()  # done once within 0.3 m of 5 m and in air: still closing in
+        fl.sleep(3.0)
         t_up = fl.clock.s
         fl.sleep(10.0)
         t_hold_end = fl.clock.s

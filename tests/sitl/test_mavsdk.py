@@ -29,8 +29,8 @@ def test_the_mavsdk_is_the_native_binding() -> None:
     assert major >= 4, f"mavsdk {mavsdk.__version__}: the MAVSDK client needs the native binding, mavsdk>=4"
 
 
-@pytest.mark.skip(reason="the MAVSDK client falls behind PX4 in lockstep on 2 cores (36-40 setpoints/s of 50, "
-                  "final |z1| up to 27 m in 2 of 3 runs): opt-in and experimental until it keeps up; see the issue note")
+@pytest.mark.skip(reason="the MAVSDK client falls behind PX4 in lockstep on 2 cores (36-40 setpoints/s of 50 in "
+                  "the last 3 runs; one flew off the mission, final |z1| 27.6 m): experimental until it keeps up")
 def test_paper_px4_mission_flown_through_mavsdk(tmp_path: Path) -> None:
     ms = load_mission(PX4_MISSION)
     opt = AutopilotOptions(out_dir=tmp_path, instance=5, quiet=True, client="mavsdk")

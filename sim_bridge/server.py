@@ -194,8 +194,9 @@ class LockstepServer:
         self.peer_timeout_s = peer_timeout_s
         self.step_timeout_s = step_timeout_s
         self.truth = TruthLog()
-        # the raw sensors an autopilot's estimator reads: seeded noise, bias, quantisation (mission [sensors])
-        self.hil = HilSensors.for_mission(mission, self.engine.interval_us * 1e-6)
+        # the raw sensors an autopilot's estimator reads (a flight stack on TCP: PX4): seeded noise, bias,
+        # quantisation (mission [sensors]); the companion's direct mode on UDP reads none of them
+        self.hil = HilSensors.for_mission(mission, self.engine.interval_us * 1e-6) if tcp else None
         self.log = log or (lambda s: None)
         self._v_prev = (0.0, 0.0, 0.0)
         # with a flight stack on TCP (a real PX4) the face must not pose as the vehicle: see vehicle_face

@@ -130,6 +130,21 @@ class OffboardPlanner:
         return frames.enu_to_ned(out.p_d), frames.enu_to_ned(out.v_d)
 
 
+def arm_retrying(flight, arm: Callable[[], None], within_s: float) -> None:
+    """Arm, retried each second of vehicle time while the autopilot refuses (PX4 reports its
+    pre-arm checks as events, not in SYS_STATUS); after within_s, one line with its reason."""
+    start = flight.clock.s
+    while True:
+        try:
+            arm()
+            return
+        except FlightError as e:
+            if "refused" not in str(e) or flight.clock.s - start > within_s:
+                why = flight.why_not_ready() if flight.why_not_ready else ""
+                raise FlightError(f"{e}{f'; PX4 says: {why}' if why else ''}") from None
+            flight.sleep(1.0)
+
+
 class VehicleClock:
     """The autopilot's time from what it sends: the newest time_boot_ms seen (s)."""
 
@@ -322,16 +337,7 @@ class Px4Offboard:
 
     def arm_and_take_off(self, vehicle_s: float = 30.0, arm_within_s: float = 60.0) -> None:
         self.rec.phases["arm"] = self.clock.s
-        start = self.clock.s
-        while True:
-            try:
-                self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm")
-                break
-            except FlightError as e:
-                if "refused" not in str(e) or self.clock.s - start > arm_within_s:
-                    why = self.why_not_ready() if self.why_not_ready else ""
-                    raise FlightError(f"{e}{f'; PX4 says: {why}' if why else ''}") from None
-                self.sleep(1.0)
+        arm_retrying(self, lambda: self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, what="arm"), arm_within_s)
         self.rec.phases["armed"] = self.clock.s
         self.wait(lambda: self.armed, 5.0, "armed state in the heartbeat")
         self._watch = "take-off"

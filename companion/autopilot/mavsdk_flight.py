@@ -47,7 +47,7 @@ from types import SimpleNamespace
 
 from companion import frames
 from companion.adapter import TelemetryAdapter
-from companion.autopilot.flight import STREAMS, FlightError, FlightRecord, OffboardPlanner, VehicleClock
+from companion.autopilot.flight import STREAMS, FlightError, FlightRecord, OffboardPlanner, VehicleClock, arm_retrying
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.tlog import TlogWriter
@@ -460,16 +460,7 @@ class MavsdkPx4Offboard:
 
     def arm_and_take_off(self, vehicle_s: float = 30.0, arm_within_s: float = 60.0) -> None:
         self.rec.phases["arm"] = self.clock.s
-        start = self.clock.s
-        while True:
-            try:
-                self._action(self.action.arm, "arm")
-                break
-            except FlightError as e:
-                if "refused" not in str(e) or self.clock.s - start > arm_within_s:
-                    why = self.why_not_ready() if self.why_not_ready else ""
-                    raise FlightError(f"{e}{f'; PX4 says: {why}' if why else ''}") from None
-                self.sleep(1.0)
+        arm_retrying(self, lambda: self._action(self.action.arm, "arm"), arm_within_s)
         self.rec.phases["armed"] = self.clock.s
         self.wait(lambda: self.armed, 5.0, "armed state in the heartbeat")
         self._watch = "take-off"

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -25,6 +24,7 @@ from companion.autopilot import px4 as px4_sitl
 from companion.autopilot.flight import FlightError, FlightRecord, Px4Offboard
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
+from companion.mission.udp_runner import stop
 from companion.wire import full_scale_thrust
 
 # PX4's MPC_THR_HOVER range: a vehicle whose hover command falls outside it cannot be flown by PX4's
@@ -100,17 +100,6 @@ class Epoch:
         self.ep.close()
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float = 20.0) -> int | None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
-
-
 class Px4Session:
     """sim-bridge and PX4 SITL started for a mission, with the flight client attached;
     a context manager: everything it started is stopped on the way out, sim-bridge first
@@ -184,7 +173,7 @@ class Px4Session:
         if self.epoch is not None:
             self.epoch.close()
         if self.sb is not None:
-            _stop(self.sb)
+            stop(self.sb, grace_s=20.0)  # first: it writes the truth log (on SIGTERM)
         if self.px4 is not None:
             self.px4.stop()
 

@@ -78,7 +78,9 @@ def test_paper_px4_mission_flies_in_lockstep(tmp_path: Path) -> None:
     assert onset["settle_s"] is not None and onset["settle_s"] <= 2.0
     assert abs(m["estimate_final"][2] - 0.6) < 0.1 and all(abs(m["estimate_final"][i] - 1.0) < 0.1 for i in (0, 1, 3))
     assert [e["motor"] for e in m["estimator_fault_events"]] == [3]
-    assert m["setpoint_latency_ms"]["median"] < 50.0
+    # the companion is outside the lockstep: at high speed it lags (8–24 ms median, 160 ms seen at ~10×);
+    # it must stay well inside PX4's offboard-loss timeout (COM_OF_LOSS_T = 1 s)
+    assert m["setpoint_latency_ms"]["median"] < 500.0
     assert not m["collided"]
     assert m["min_surface_clearance_m"] >= 0.3
     assert m["first_trap_time_s"] is not None and m["trap_escaped_time_s"] is not None

@@ -63,6 +63,9 @@ def cmd_serve(a: argparse.Namespace) -> int:
         print("sim-bridge: error: --playout holds commands to their stamped time in real-time mode; add --speed",
               file=sys.stderr)  # fmt: skip
         return 2
+    if a.max_speed is not None and not (a.max_speed > 0.0 and math.isfinite(a.max_speed)):
+        print(f"sim-bridge: error: --max-speed {a.max_speed:g}: a positive factor", file=sys.stderr)
+        return 2
     if a.peer_timeout <= 0.0:
         print(f"sim-bridge: error: --peer-timeout {a.peer_timeout:g}: a positive number of seconds", file=sys.stderr)
         return 2
@@ -84,6 +87,7 @@ def cmd_serve(a: argparse.Namespace) -> int:
     except OSError as e:
         print(f"sim-bridge: error: {'tcp' if a.tcp else 'udp'} {a.host}:{port}: {e.strerror}", file=sys.stderr)
         return 2
+    srv.max_speed = a.max_speed
     print(f"sim-bridge: lockstep on {srv.transport} {srv.link.port}", flush=True)
     try:
         summary = srv.run(a.truth_log)
@@ -128,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     sv.add_argument("--duration", type=float, help="override the mission's duration (s)")
     sv.add_argument("--gcs", type=_udp_url, default=("127.0.0.1", 14550), metavar="udp:HOST:PORT",
                     help="where the vehicle telemetry goes (default udp:127.0.0.1:14550)")  # fmt: skip
+    sv.add_argument("--max-speed", type=float, metavar="FACTOR",
+                    help="lockstep no faster than FACTOR × wall clock (for clients outside the lockstep, e.g. an "
+                    "OFFBOARD companion of a PX4 SITL)")  # fmt: skip
     sv.add_argument("--control", type=_udp_url, metavar="udp:HOST:PORT",
                     help="listen here for the mission's start (COMMAND_LONG MAV_CMD_USER_1, param1 = simulated ms "
                     "of mission t = 0): faults and disturbances are then timed from it (an autopilot boots and "

@@ -217,6 +217,8 @@ class LockstepServer:
         self.free_run = free_run
         self.free_run_s = 60.0  # PX4 boots in a few wall seconds; give up after this long
         self.free_run_intervals = 0
+        # lockstep's ceiling: a client outside the lockstep (a companion flying PX4 in OFFBOARD) must keep up
+        self.max_speed: float | None = None
         self.ended: str | None = None  # why the run ended early, if a peer left
         self.deadline_misses = 0
         self.miss_times: list[float] = []
@@ -469,6 +471,10 @@ class LockstepServer:
                 msg, first = first, None
                 self._t0 = time.perf_counter() - (k + 1) * eng.interval_us * 1e-6 / (self.speed or 1.0)
             elif self.speed is None or k == 0:  # real time starts once the flight stack has answered once
+                if self.max_speed is not None:  # lockstep, but no faster than max_speed × wall clock
+                    ahead = self._t0 + eng.t / self.max_speed - time.perf_counter()
+                    if ahead > 0.0:
+                        time.sleep(ahead)
                 msg = self._await_controls()
                 if k == 0:
                     self._t0 = time.perf_counter() - eng.interval_us * 1e-6 / (self.speed or 1.0)

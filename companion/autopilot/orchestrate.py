@@ -33,6 +33,8 @@ PX4_HOVER_RANGE = (0.1, 0.8)
 BOOT_MARGIN_S = 300.0  # simulated seconds sim-bridge runs beyond the mission (boot, take-off, landing)
 # the live estimate's telemetry rate (vehicle Hz): the companion is outside the lockstep, so it must keep up
 ESTIMATOR_RATE_HZ = 100.0
+# lockstep's ceiling with PX4: at 5.8× real time on 2 cores the companion fell 0.45 s behind PX4 and collided
+LOCKSTEP_MAX_SPEED = 4.5
 
 
 class CannotFly(Exception):
@@ -123,6 +125,8 @@ class Px4Session:
             self.sb_cmd += ["--seed", str(opt.seed)]
         if opt.speed is not None:
             self.sb_cmd += ["--speed", f"{opt.speed:g}"]
+        else:  # lockstep, capped: the companion is outside it and must keep up (it lagged 0.45 s at 5.8×)
+            self.sb_cmd += ["--max-speed", f"{LOCKSTEP_MAX_SPEED:g}"]
         self.params = {**px4_sitl.COMPANION_PARAMS, **px4_sitl.vehicle_params(ms.vehicle),
                        "MIS_TAKEOFF_ALT": opt.takeoff_alt_m}  # fmt: skip
         self.sb: subprocess.Popen | None = None

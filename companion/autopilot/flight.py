@@ -141,7 +141,8 @@ def arm_retrying(flight, arm: Callable[[], None], within_s: float) -> None:
         except FlightError as e:
             if "refused" not in str(e) or flight.clock.s - start > within_s:
                 why = flight.why_not_ready() if flight.why_not_ready else ""
-                raise FlightError(f"{e}{f'; PX4 says: {why}' if why else ''}") from None
+                who = getattr(flight, "autopilot_name", "PX4")
+                raise FlightError(f"{e}{f'; {who} says: {why}' if why else ''}") from None
             flight.sleep(1.0)
 
 
@@ -160,6 +161,13 @@ class VehicleClock:
 
 
 class Px4Offboard:
+    """The PX4 OFFBOARD client; its link, clock, waits, commands and mission loop are shared
+    with ArduPilot's GUIDED client (guided.py), which overrides the autopilot-specific hooks:
+    mode_name, mission_mode_ok and send_setpoint."""
+
+    autopilot_name = "PX4"
+    mission_mode = "OFFBOARD"
+
     def __init__(self, mission: Mission, listen: tuple[str, int], tlog_path: str | None = None,
                  log: Callable[[str], None] = print, rate_hz: float = 50.0, takeoff_alt_m: float = 2.5,
                  stall_s: float = 10.0, ack_timeout_s: float = 5.0) -> None:  # fmt: skip
@@ -229,7 +237,7 @@ class Px4Offboard:
     def _heartbeat(self, msg) -> None:
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         was, self.armed = self.armed, armed
-        mode = px4_mode_name(msg.custom_mode)
+        mode = self.mode_name(msg.custom_mode)
         if msg.custom_mode != self.custom_mode:
             self.custom_mode = msg.custom_mode
             self._event(f"mode {mode}")
@@ -239,9 +247,16 @@ class Px4Offboard:
             if not armed:
                 raise FlightError(f"disarmed by the autopilot during {self._watch} at vehicle time "
                                   f"{self.clock.s:.2f} s{self._last_text()}")  # fmt: skip
-            if self._watch == "the mission" and (msg.custom_mode >> 16) & 0xFF != PX4_MAIN_OFFBOARD:
-                raise FlightError(f"the autopilot left OFFBOARD for {mode} during the mission at vehicle time "
-                                  f"{self.clock.s:.2f} s{self._last_text()}")  # fmt: skip
+            if self._watch == "the mission" and not self.mission_mode_ok(msg.custom_mode):
+                raise FlightError(f"the autopilot left {self.mission_mode} for {mode} during the mission at vehicle "
+                                  f"time {self.clock.s:.2f} s{self._last_text()}")  # fmt: skip
+
+    def mode_name(self, custom_mode: int) -> str:
+        return px4_mode_name(custom_mode)
+
+    def mission_mode_ok(self, custom_mode: int) -> bool:
+        """Whether the heartbeat's mode is the one the mission is flown in."""
+        return (custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
 
     def _last_text(self) -> str:
         return f" (last message: {self.rec.statustext[-1][2]!r})" if self.rec.statustext else ""
@@ -414,13 +429,7 @@ class Px4Offboard:
                         self.send(m)
                     next_pub = t + self.publish_period_s
             pn, vn = planner.step(t, self.state, rho, sd)
-            now_ms = int(self.clock.s * 1000)
-            self.send(mavlink.MAVLink_set_position_target_local_ned_message(
-                now_ms, *self.target, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_YAW,
-                *pn, *vn, 0.0, 0.0, 0.0, self._yaw_ned(), 0.0))  # fmt: skip
-            if len(self._sent) > 512:
-                self._sent.clear()
-            self._sent[_f32(pn)] = now_ms
+            self.send_setpoint(planner, pn, vn, int(self.clock.s * 1000))
             if progress is not None and t >= next_progress:
                 progress(t)
                 next_progress = t + 1.0
@@ -428,6 +437,15 @@ class Px4Offboard:
         if est is not None:
             self.rec.estimator_events = [(ev.t - t0, ev.motor, ev.text) for ev in est.events]
         self._event(f"mission done at t = {duration_s:g} s")
+
+    def send_setpoint(self, planner: OffboardPlanner, pn, vn, now_ms: int) -> None:
+        """The planner's step as SET_POSITION_TARGET_LOCAL_NED (p_d, v_d, yaw; NED)."""
+        self.send(mavlink.MAVLink_set_position_target_local_ned_message(
+            now_ms, *self.target, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_YAW,
+            *pn, *vn, 0.0, 0.0, 0.0, self._yaw_ned(), 0.0))  # fmt: skip
+        if len(self._sent) > 512:
+            self._sent.clear()
+        self._sent[_f32(pn)] = now_ms
 
     def land(self, vehicle_s: float = 90.0) -> None:
         self.rec.phases["land"] = self.clock.s

@@ -152,7 +152,7 @@ def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True, tl
 def cmd_mission_autopilot(a: argparse.Namespace) -> int:
     """--autopilot px4: sim-bridge + a stock PX4 SITL + this companion in OFFBOARD, scored on the truth."""
     from companion.autopilot.flight import FlightError
-    from companion.autopilot.orchestrate import AutopilotOptions, CannotFly, evaluate_autopilot, fly_px4
+    from companion.autopilot.orchestrate import AutopilotOptions, CannotFly, evaluate_autopilot, fly
     from companion.autopilot.px4 import Px4NotFound
 
     for flag, bad in (("--in-process", a.in_process), ("--from-campaign", a.from_campaign),
@@ -176,7 +176,7 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
     opt = AutopilotOptions(a.autopilot, a.px4, a.instance, a.speed, out, a.seed, a.quiet,
                            planner_uses_estimate=a.planner == "estimate", client=a.client)  # fmt: skip
     try:
-        m, _ = fly_px4(a.mission, ms, opt, log=lambda s: print(s, file=sys.stderr, flush=True))
+        m, _ = fly(a.mission, ms, opt, log=lambda s: print(s, file=sys.stderr, flush=True))
     except (Px4NotFound, CannotFly) as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -303,14 +303,18 @@ def cmd_mission_compare(a: argparse.Namespace) -> int:
         for src, label in zip(a.rho_sources, variants):
             msv = replace(ms, controller=replace(ms.controller, rho_source=src))
             r, m = _run_one(msv, "improved", a.quiet, a.in_process)
-            m["passed"] = all(ok for _, ok, _ in evaluate(m, r))
+            _judge(m, r)
             results[label] = m
     else:
         variants = a.variants or list(VARIANTS)
         for v in variants:
             r, m = _run_one(ms, v, a.quiet, a.in_process)
-            m["passed"] = all(ok for _, ok, _ in evaluate(m, r))
+            _judge(m, r)
             results[v] = m
+    if a.summary:
+        print(f"mission {ms.name} · seed {ms.seed} · the mission's criteria per variant")
+        print_verdicts(results)
+        return _write_compare_json(a, results)
     labels = [k for k, _ in metrics_rows(results[variants[0]])] + ["passes mission criteria"]
     cols = {v: [x for _, x in metrics_rows(results[v])] + [_fmt(results[v]["passed"])] for v in variants}
     print(f"mission {ms.name} · seed {ms.seed}")
@@ -323,6 +327,31 @@ def cmd_mission_compare(a: argparse.Namespace) -> int:
                 ratio = wn[key] / wi[key] if wi[key] else float("inf")
                 parts.append(f"{key.removesuffix('_m')} ×{ratio:.3g}")
             print(f"  [{wi['start_s']:g}, {wi['end_s']:g}] s: " + ", ".join(parts))
+    print("\nthe mission's criteria per variant:")
+    print_verdicts(results)
+    return _write_compare_json(a, results)
+
+
+def _judge(m: dict[str, Any], r: RunResult) -> None:
+    checks = evaluate(m, r)
+    m["passed"] = all(ok for _, ok, _ in checks)
+    m["checks"] = [{"check": n, "passed": ok, "value": d} for n, ok, d in checks]
+
+
+def print_verdicts(results: dict[str, dict[str, Any]]) -> None:
+    """One line per variant: PASS, or FAIL with each criterion it failed and its value."""
+    width = max(len(v) for v in results)
+    for v, m in results.items():
+        failed = [c for c in m["checks"] if not c["passed"]]
+        n = len(m["checks"])
+        if not failed:
+            print(f"  {v.ljust(width)}  PASS  all {n} criteria")
+        else:
+            what = "; ".join(f"{c['check']} ({c['value']})" for c in failed)
+            print(f"  {v.ljust(width)}  FAIL  {len(failed)} of {n}: {what}")
+
+
+def _write_compare_json(a: argparse.Namespace, results: dict[str, dict[str, Any]]) -> int:
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(results, indent=2) + "\n")
@@ -375,40 +404,10 @@ def cmd_replay(a: argparse.Namespace) -> int:
     r = _replay(a, a.estimator)
     if r is None:
         return EXIT_USAGE
+    from companion.replay_text import print_replay
+
     s = summary(r)
-    L = r.log
-    for w in L.warnings:
-        print(f"companion: warning: {w}", file=sys.stderr)
-    v = s["vehicle"]
-    print(f"{L.path}: {L.format}, {L.valid_messages} valid messages of {len(L.counts)} types, {L.duration_s:.1f} s "
-          f"of state")  # fmt: skip
-    print(f"vehicle: system {v['system']} component {v['component']}, {v['type']}, autopilot {v['autopilot']}")
-    print(f"{r.mission_note}")
-    print(f"estimator: {r.estimator_note}")
-    for key in ("estimate", "relative"):
-        if key in s and (key == "estimate" or s["relative"]["mode"] != s["estimate"]["mode"]):
-            e = s[key]
-            print(f"  ρ̂ {e['mode']} (median over the last third): {_fmt(e['median_last_third'])}; "
-                  f"weakest motor {e['weakest_motor']}")  # fmt: skip
-    if "wrench" in s:
-        wr = s["wrench"]
-        print(f"  wrench estimate (online) final {_fmt(wr['final'])} ± {_fmt(wr['sd_final'])}; "
-              f"{len(wr['fault_events'])} fault event(s)")  # fmt: skip
-        for te, text in wr["fault_events"][:10]:
-            print(f"    [{te:7.2f} s] {text}")
-    if "planner" in s:
-        pl = s["planner"]
-        print(f"planner (goal: {pl['goal']}): min surface clearance {_fmt(pl['min_surface_clearance_m'])} m, "
-              f"{len(pl['collisions'])} collision(s) of the recorded path, trapped {pl['trapped_s']:g} s")  # fmt: skip
-        for c in pl["collisions"][:10]:
-            print(f"  inside obstacle {c['obstacle']} from {c['t_start_s']:.2f} to {c['t_end_s']:.2f} s "
-                  f"(deepest {c['min_clearance_m']:.2f} m)")  # fmt: skip
-    if "rerun" in s:
-        rr = s["rerun"]
-        print(f"re-run: {rr['actuator_compared']} actuator messages, {rr['actuator_mismatches']} differ "
-              f"(max |Δ| {rr['actuator_max_abs_diff']:g}); {rr['rho_compared']} ρ̂ values, {rr['rho_mismatches']} "
-              f"differ (max |Δ| {rr['rho_max_abs_diff']:g}) → "
-              f"{'identical' if rr['identical'] else 'DIFFERENT'}")  # fmt: skip
+    print_replay(r)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(s, indent=2, default=float) + "\n")
@@ -418,7 +417,11 @@ def cmd_replay(a: argparse.Namespace) -> int:
     if a.plots or a.report:
         from companion.report import render_figures, write_report
 
-        d = report_data(r)
+        if a.flight is not None and not 1 <= a.flight <= len(r.log.flights):
+            print(f"companion: error: --flight {a.flight}: the log has {len(r.log.flights)} armed flight(s)",
+                  file=sys.stderr)  # fmt: skip
+            return EXIT_USAGE
+        d = report_data(r, flight=a.flight)
         if a.plots:
             out = Path(a.plots)
             out.mkdir(parents=True, exist_ok=True)
@@ -507,10 +510,12 @@ def build_parser() -> argparse.ArgumentParser:
     from companion.campaign.cli import add_parser as add_campaign_parser
 
     run.add_argument("--from-campaign", metavar="ROWS:RUN", help=ROWSPEC_HELP)
-    run.add_argument("--autopilot", choices=("px4",),
-                     help="fly the mission with a real autopilot: starts sim-bridge and PX4 SITL (none_iris), "
+    run.add_argument("--autopilot", choices=("px4", "px4-sih"),
+                     help="fly the mission with a real autopilot: px4 starts sim-bridge and PX4 SITL (none_iris), "
                      "takes off, flies the APF reference in OFFBOARD on the vehicle's clock, lands, and scores "
-                     "the flight on sim-bridge's truth (metrics.json in --out, default out/NAME-px4)")  # fmt: skip
+                     "the flight on sim-bridge's truth (metrics.json in --out, default out/NAME-px4); px4-sih "
+                     "flies PX4's own physics (SIH) given the mission's vehicle: obstacles virtual, no faults, "
+                     "scored on PX4's estimate")  # fmt: skip
     run.add_argument("--px4", metavar="DIR", help="PX4 SITL build (bin/px4, etc/); default $PX4_SITL_DIR, else "
                      "../shared/sitl/px4")  # fmt: skip
     run.add_argument("--planner", choices=("estimate", "nominal"), default="estimate",
@@ -538,6 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--seed", type=int, help="override the mission's noise seed")
     cmp_.add_argument("--quiet", action="store_true", help="no progress output")
     cmp_.add_argument("--in-process", action="store_true", help="fly in this process instead of over MAVLink")
+    cmp_.add_argument("--summary", action="store_true",
+                      help="only the verdict lines: one per variant, the criteria it failed with their values")  # fmt: skip
     cmp_.set_defaults(func=cmd_mission_compare)
 
     val = msub.add_parser(
@@ -591,7 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--mission's obstacles, and, on this companion's own sessions, a deterministic re-run of the controller. "
         "Exit 0 (with warnings for damaged logs), 2 when the file holds no valid data or the mission is invalid.",
     )
-    rp.add_argument("log", metavar="LOG", help="a .tlog (MAVProxy/QGC/this companion) or a PX4 .ulg")
+    rp.add_argument("log", metavar="LOG", help="a .tlog (MAVProxy/QGC/this companion), an ArduPilot DataFlash .bin or a PX4 .ulg")
     rp.add_argument("--mission", metavar="FILE", help="vehicle model, obstacles and target (default: the one the "
                     "session's .json record names, if any)")  # fmt: skip
     rp.add_argument("--estimator", choices=("auto", "adaptive", "passive", "relative"), default="auto",
@@ -601,6 +608,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--csv", metavar="PATH", help="write per-sample state, estimate and planner columns")
     rp.add_argument("--plots", metavar="DIR", help="write the figures as PNGs")
     rp.add_argument("--report", metavar="HTML", help="write the HTML report too")
+    rp.add_argument("--flight", type=int, metavar="N", help="figures and report of armed flight N only "
+                    "(default: all of the log)")  # fmt: skip
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.set_defaults(func=cmd_replay)
 

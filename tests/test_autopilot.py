@@ -179,3 +179,46 @@ def test_offboard_planner_bounds_the_force_by_the_estimated_lift_and_records_eac
     assert len(fed.rec.t) == 3 and fed.rec.rho_hat[-1] == rho and fed.rec.f_total_max[-1] == fed.f_total_max
     # from a hover at 2.5 m the reference climbs to the target height: up is negative z in NED
     assert a[1][2] < 0.0 and b[1][2] < 0.0
+
+
+def test_sih_params_make_px4s_own_physics_the_missions_vehicle() -> None:
+    ms = load_mission(MISSIONS / "paper-px4.toml")
+    P = ms.vehicle
+    sih = px4_sitl.sih_params(P)
+    assert sih["SIH_MASS"] == P.m and sih["SIH_T_MAX"] == P.f_max and sih["SIH_Q_MAX"] == pytest.approx(P.c * P.f_max)
+    a = P.l * math.sqrt(0.5)  # PX4's X: the arm on each axis
+    assert sih["SIH_L_ROLL"] == pytest.approx(a) and sih["SIH_L_PITCH"] == pytest.approx(a)
+    assert sih["SIH_T_TAU"] == P.motor_tau and sih["SIH_KDW"] == 0.0
+    # what SIH cannot simulate is refused with the reason
+    from dataclasses import replace
+
+    with pytest.raises(px4_sitl.SihCannotFly, match="linear"):
+        px4_sitl.sih_params(replace(P, thrust_curve_k=0.3))
+    with pytest.raises(px4_sitl.SihCannotFly, match="f_max"):
+        px4_sitl.sih_params(replace(P, f_max=math.inf))
+    with pytest.raises(px4_sitl.SihCannotFly, match="quadrotor X"):
+        px4_sitl.sih_params(replace(P, rotors=P.rotors[1:] + P.rotors[:1]))
+
+
+def test_sih_scores_the_estimate_against_virtual_obstacles_and_flies_no_faults() -> None:
+    from companion.autopilot.flight import FlightRecord
+    from companion.autopilot.orchestrate import evaluate_autopilot
+    from companion.autopilot.sih import estimate_path_metrics, sih_mission
+
+    ms = load_mission(MISSIONS / "paper-px4.toml")
+    flown = sih_mission(ms)
+    assert ms.faults.windows and not flown.faults.windows and not flown.disturbances.windows
+    rec = FlightRecord()
+    ob = ms.obstacles[0]
+    # a straight pass through obstacle 1's collision cylinder, at 2 m
+    for k in range(101):
+        rec.t.append(0.4 * k)
+        rec.p.append((ob.x - 5.0 + 0.1 * k, ob.y, 2.0))
+        rec.trapped.append(False)
+    m = estimate_path_metrics(flown, rec)
+    assert m["collided"] and m["collisions"][0]["obstacle"] == 1
+    assert m["min_clearance_per_obstacle_m"][0] == pytest.approx(0.0, abs=1e-9)
+    m.update({"scored_on": "estimate", "faults_flown": False, "estimate_onsets": [], "estimator_fault_events": []})
+    checks = {name: ok for name, ok, _ in evaluate_autopilot(m, ms)}
+    assert checks["no collision (estimate)"] is False
+    assert checks["one fault report per faulted motor, none otherwise"] is True  # none flown, none reported

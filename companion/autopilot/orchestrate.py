@@ -239,6 +239,16 @@ def fly_px4(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) ->
     return m, fl.rec
 
 
+def fly(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) -> tuple[dict, FlightRecord]:
+    """The mission flown by opt.autopilot: "px4" (PX4 SITL on sim-bridge, scored on the truth)
+    or "px4-sih" (PX4's own physics, scored on its estimate)."""
+    if opt.autopilot == "px4-sih":
+        from companion.autopilot.sih import fly_px4_sih
+
+        return fly_px4_sih(ms, opt, log)
+    return fly_px4(mission_path, ms, opt, log)
+
+
 def truth_metrics(ms: Mission, truth_path: Path, rec: FlightRecord) -> dict:
     """SPEC §9 figures of an autopilot-flown mission, from sim-bridge's truth (mission time)."""
     z = np.load(truth_path)
@@ -246,13 +256,24 @@ def truth_metrics(ms: Mission, truth_path: Path, rec: FlightRecord) -> dict:
     if meta.get("mission_epoch_s") is None:
         raise FlightError("sim-bridge's truth log has no mission start (it never got the epoch command)")
     epoch = float(meta["mission_epoch_s"])
-    t = z["t"] - epoch
-    p = z["x"][:, 0:3]
+    collisions = [(c["t"] - epoch, c["obstacle"]) for c in meta["collisions"]]
+    m = path_metrics(ms, z["t"] - epoch, z["x"][:, 0:3], collisions, rec)
+    m.update({"mission_epoch_s": round(epoch, 4), "sim_time_s": round(float(z["t"][-1]), 3) if len(z["t"]) else 0.0,
+              "truth_intervals": int(len(z["t"]))})  # fmt: skip
+    return m
+
+
+def path_metrics(ms: Mission, t: np.ndarray, p: np.ndarray, collisions: list[tuple[float, int]],
+                 rec: FlightRecord) -> dict:  # fmt: skip
+    """The figures of a flown path (t: mission time (N,), p: ENU (N, 3), the whole flight):
+    clearance to each obstacle while below its top, take-off and landing included; the
+    trap (from the planner's record) and its escape; peak height and final |z1| over the
+    mission. collisions: (mission time, obstacle index) of each entry into a cylinder."""
     mission = (t >= 0.0) & (t <= ms.duration_s)
     tm, pm = t[mission], p[mission]
     clear, surf = [], []
     for ob in ms.obstacles:
-        d = np.hypot(p[:, 0] - ob.x, p[:, 1] - ob.y)  # the whole flight: take-off and landing count too
+        d = np.hypot(p[:, 0] - ob.x, p[:, 1] - ob.y)
         below = p[:, 2] < ob.z_o
         c = float(d[below].min()) if below.any() else None
         clear.append(c)
@@ -271,17 +292,14 @@ def truth_metrics(ms: Mission, truth_path: Path, rec: FlightRecord) -> dict:
     return {
         "mission": ms.name,
         "completed": bool(len(tm) and tm[-1] >= ms.duration_s - 0.05),
-        "collided": bool(meta["collisions"]),
-        "collisions": [{"t_s": round(c["t"] - epoch, 3), "obstacle": c["obstacle"] + 1} for c in meta["collisions"]],
+        "collided": bool(collisions),
+        "collisions": [{"t_s": round(tc, 3), "obstacle": i + 1} for tc, i in collisions],
         "min_clearance_per_obstacle_m": [None if c is None else round(c, 4) for c in clear],
         "min_surface_clearance_m": round(min(known), 4) if known else None,
         "first_trap_time_s": None if first_trap is None else round(first_trap, 3),
         "trap_escaped_time_s": None if escaped is None else round(escaped, 3),
         "peak_height_m": round(float(pm[:, 2].max()), 4) if len(tm) else None,
         "final_tracking_error_m": round(float(z1[-1]), 4) if len(tm) else None,
-        "mission_epoch_s": round(epoch, 4),
-        "sim_time_s": round(float(z["t"][-1]), 3) if len(z["t"]) else 0.0,
-        "truth_intervals": int(len(t)),
     }
 
 
@@ -338,7 +356,8 @@ def evaluate_autopilot(m: dict, ms: Mission) -> list[tuple[str, bool, str]]:
     c = ms.criteria
     out = [("completed", m["completed"], "mission flown to its end" if m["completed"] else "not flown to its end")]
     if c.no_collision:
-        out.append(("no collision (truth)", not m["collided"], f"{len(m['collisions'])} collision(s)"))
+        on = m.get("scored_on", "truth")  # PX4 SIH: its estimate, against virtual obstacles
+        out.append((f"no collision ({on})", not m["collided"], f"{len(m['collisions'])} collision(s)"))
     if c.min_surface_clearance_m is not None:
         v = m["min_surface_clearance_m"]
         out.append((f"min surface clearance ≥ {c.min_surface_clearance_m:g} m", v is not None and
@@ -353,7 +372,8 @@ def evaluate_autopilot(m: dict, ms: Mission) -> list[tuple[str, bool, str]]:
             ok = o["settle_s"] is not None and o["settle_s"] <= within
             name = f"ρ̂ within {c.fault_estimate_tol:g} of ρ within {within:g} s of the fault at {o['onset_s']:g} s"
             out.append((name, ok, f"settled after {o['settle_s']} s"))
-        faulted = {i + 1 for w in ms.faults.windows for i, r in enumerate(w.rho) if r < 1.0}
+        flown = ms.faults.windows if m.get("faults_flown", True) else ()  # SIH flies no faults
+        faulted = {i + 1 for w in flown for i, r in enumerate(w.rho) if r < 1.0}
         ev = m["estimator_fault_events"]
         motors = [e["motor"] for e in ev]
         ok = sorted(motors) == sorted(faulted)  # one report per faulted motor, none for a healthy one

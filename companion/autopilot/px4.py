@@ -90,6 +90,45 @@ def vehicle_params(p: VehicleParams) -> dict[str, float]:
     return out
 
 
+class SihCannotFly(Exception):
+    """The mission's vehicle is not one PX4's SIH can simulate; the message says why."""
+
+
+# SIH's quadrotor (src/modules/sih): rotor i at (±L_PITCH, ±L_ROLL) in PX4's X order, thrust
+# T_MAX·u_i (linear in the command), a first-order lag T_TAU, yaw moment ±Q_MAX·u_i, drag −KDV·v,
+# angular damping −KDW·ω
+SIH_X_SIGNS = ((1, 1, "ccw"), (-1, -1, "ccw"), (1, -1, "cw"), (-1, 1, "cw"))
+
+
+def sih_params(p: VehicleParams) -> dict[str, float]:
+    """SIH parameters that make PX4's own physics the mission's vehicle (mass, inertia, rotor
+    arm, thrust and yaw moment per motor, motor lag, drag), so the live estimate's model of
+    the vehicle holds there too. SIH has one rotor layout (X) and a linear thrust law."""
+    if not math.isfinite(p.f_max):
+        raise SihCannotFly("motors without a thrust limit (f_max = inf): SIH needs [vehicle] f_max")
+    if p.thrust_curve_k != 0.0:
+        raise SihCannotFly(f"thrust_curve_k = {p.thrust_curve_k:g}: SIH's thrust is linear in the command (k = 0)")
+    if len(p.rotors) != 4:
+        raise SihCannotFly(f"{len(p.rotors)} rotors: SIH simulates a quadrotor X")
+    ax, ay = abs(p.rotors[0].x_frd_m), abs(p.rotors[0].y_frd_m)
+    for r, (sx, sy, spin) in zip(p.rotors, SIH_X_SIGNS, strict=True):
+        if not (math.isclose(r.x_frd_m, sx * ax, abs_tol=1e-6) and math.isclose(r.y_frd_m, sy * ay, abs_tol=1e-6)
+                and r.spin == spin):  # fmt: skip
+            raise SihCannotFly("the rotor table is not PX4's quadrotor X order with equal arms, which is SIH's "
+                               "only layout")  # fmt: skip
+    return {
+        "SIH_MASS": p.m, "SIH_IXX": p.Jx, "SIH_IYY": p.Jy, "SIH_IZZ": p.Jz,
+        "SIH_IXY": 0.0, "SIH_IXZ": 0.0, "SIH_IYZ": 0.0,
+        "SIH_T_MAX": p.f_max, "SIH_Q_MAX": p.c * p.f_max,
+        "SIH_L_ROLL": ay, "SIH_L_PITCH": ax,
+        "SIH_KDV": sum(p.K) / 3.0,
+        # SIH's angular damper (default 0.025 N·m·s/rad): the mission's vehicle has none, and with it a
+        # yaw turn needs a torque the estimate's model cannot explain (ρ̂ 0.71 on the CCW pair was seen)
+        "SIH_KDW": 0.0,
+        "SIH_T_TAU": max(p.motor_tau, 0.005),  # SIH divides by it: a lag-free vehicle gets 5 ms
+    }  # fmt: skip
+
+
 # Flown by a companion with no RC and no ground station: those failsafes would fire at once.
 COMPANION_PARAMS: dict[str, float] = {
     "COM_RC_IN_MODE": 4,  # no RC

@@ -101,3 +101,23 @@ def test_same_mission_without_the_fault_reports_none(tmp_path: Path) -> None:
     assert m["estimator_fault_events"] == [], p.stderr[-2000:]
     assert all(abs(x - 1.0) < 0.05 for x in m["estimate_final"])
     assert not m["collided"]
+
+
+def test_paper_mission_on_px4s_own_physics_sih(tmp_path: Path) -> None:
+    """--autopilot px4-sih: the same OFFBOARD flight on PX4's SIH given the mission's vehicle;
+    obstacles virtual, no faults, scored on PX4's estimate."""
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run", str(PX4_MISSION), "--autopilot",
+                        "px4-sih", "--instance", "7", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    text = p.stdout + p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert "not flown" in text and m["scored_on"] == "estimate" and m["faults_flown"] is False
+    assert m["completed"] and not m["collided"], text[-3000:]
+    assert m["first_trap_time_s"] is not None and m["trap_escaped_time_s"] is not None
+    assert m["final_tracking_error_m"] < 0.5
+    # the vehicle SIH flies is the mission's: the live estimate finds healthy motors, and reports none
+    assert m["estimator_fault_events"] == []
+    assert all(abs(x - 1.0) < 0.05 for x in m["estimate_final"])
+    assert m["setpoint_latency_ms"]["median"] < 100.0
+    assert m["px4_ulog"] and Path(m["px4_ulog"]).is_file()

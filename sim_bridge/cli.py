@@ -78,6 +78,8 @@ def cmd_serve(a: argparse.Namespace) -> int:
         except SigningError as e:
             print(f"sim-bridge: error: {e}", file=sys.stderr)
             return 2
+    if a.ardupilot_json:
+        return _serve_ardupilot_json(a, ms)
     port = 4560 + a.instance if a.tcp else a.port
     try:
         srv = LockstepServer(ms, port, host=a.host, peer_timeout_s=a.peer_timeout, gcs=a.gcs, tcp=a.tcp,
@@ -101,6 +103,39 @@ def cmd_serve(a: argparse.Namespace) -> int:
     return 0 if summary["completed"] else signals.exit_code()
 
 
+def _serve_ardupilot_json(a: argparse.Namespace, ms) -> int:
+    """ArduCopter's JSON physics backend on UDP 9002 + 10·instance (sim_bridge.ardupilot_json)."""
+    from sim_bridge.ardupilot_json import ArduPilotJsonServer, json_port
+    from sim_bridge.server import PeerTimeout
+
+    if a.tcp or a.playout:
+        print("sim-bridge: error: --ardupilot-json is its own transport (no --tcp, no --playout)", file=sys.stderr)
+        return 2
+    try:
+        srv = ArduPilotJsonServer(ms, a.instance, host=a.host, speed=a.speed, control=a.control,
+                                  peer_timeout_s=a.peer_timeout, log=lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
+    except ValueError as e:  # a vehicle the quad-X motor map cannot place
+        print(f"sim-bridge: error: {ms.source}: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"sim-bridge: error: udp {a.host}:{json_port(a.instance)}: {e.strerror}", file=sys.stderr)
+        return 2
+    print(f"sim-bridge: ArduPilot JSON on udp {srv.port}", flush=True)
+    try:
+        s = srv.run(a.truth_log)
+    except PeerTimeout as e:
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 2
+    j = s["json"]
+    how = "done" if s["completed"] else ("stopped: " + s["ended"] if s["ended"] else "stopped by a signal")
+    print(f"sim-bridge: {how}, {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.2f} s "
+          f"(×{s['rtf'] or 0:.2f}, {j['frames']} frames, {j['resends']} resends, {j['jumps']} jumps, "
+          f"{j['resets']} resets, {sum(j['bad'].values())} bad datagrams)", flush=True)  # fmt: skip
+    if s["completed"]:
+        return 0
+    return 2 if s["ended"] else signals.exit_code()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="sim-bridge", description="Quadrotor truth model with motor faults (SPEC §4).")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
@@ -118,7 +153,11 @@ def main(argv: list[str] | None = None) -> int:
     sv.add_argument("--port", type=int, default=14560, help="UDP port to listen on (0: any free port; default 14560)")
     sv.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     sv.add_argument("--tcp", action="store_true", help="listen on TCP 4560 + instance for PX4 SITL instead of UDP")
-    sv.add_argument("--instance", type=int, default=0, help="PX4 instance (TCP port 4560 + N)")
+    sv.add_argument("--instance", type=int, default=0,
+                    help="autopilot instance: PX4 on TCP port 4560 + N, ArduPilot JSON on UDP 9002 + 10·N")  # fmt: skip
+    sv.add_argument("--ardupilot-json", action="store_true",
+                    help="serve ArduCopter's JSON physics backend (arducopter --model JSON) on UDP 9002 + 10·instance "
+                    "instead of the PX4 simulator API; with --speed, lockstep held to FACTOR × wall clock")  # fmt: skip
     sv.add_argument("--speed", type=float, metavar="FACTOR",
                     help="real-time mode at FACTOR × wall clock (no lockstep: late commands are missed deadlines, "
                     "the last ones are kept)")  # fmt: skip

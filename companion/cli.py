@@ -151,10 +151,27 @@ def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True, tl
 
 def cmd_mission_autopilot(a: argparse.Namespace) -> int:
     """--autopilot px4: sim-bridge + a stock PX4 SITL + this companion in OFFBOARD, scored on the truth."""
+    from companion.autopilot.ardupilot import ArduPilotNotFound
     from companion.autopilot.flight import FlightError
     from companion.autopilot.orchestrate import AutopilotOptions, CannotFly, evaluate_autopilot, fly
     from companion.autopilot.px4 import Px4NotFound
 
+    ardu = a.autopilot.startswith("ardupilot")
+    for flag, bad in (("--setpoint", a.setpoint != "position" and not ardu), ("--param", a.param and not ardu),
+                      ("--gcs", a.gcs is not None and not ardu)):  # fmt: skip
+        if bad:
+            print(f"companion: error: {flag} is for --autopilot ardupilot-sitl", file=sys.stderr)
+            return EXIT_USAGE
+    params: dict[str, float] = {}
+    for kv in a.param:
+        name, eq, value = kv.partition("=")
+        try:
+            params[name.strip()] = float(value)
+        except ValueError:
+            eq = ""
+        if not eq or not name.strip():
+            print(f"companion: error: --param {kv!r}: expected NAME=VALUE with a number", file=sys.stderr)
+            return EXIT_USAGE
     for flag, bad in (("--in-process", a.in_process), ("--from-campaign", a.from_campaign),
                       ("--signing-key", a.signing_key), ("--variant", a.variant != "improved")):  # fmt: skip
         if bad:
@@ -174,27 +191,32 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
         ms = replace(ms, seed=a.seed)
     out = Path(a.out) if a.out else Path("out") / f"{ms.name}-{a.autopilot}"
     opt = AutopilotOptions(a.autopilot, a.px4, a.instance, a.speed, out, a.seed, a.quiet,
-                           planner_uses_estimate=a.planner == "estimate", client=a.client)  # fmt: skip
+                           planner_uses_estimate=a.planner == "estimate", client=a.client,
+                           estimate=not ardu, ardupilot_dir=a.ardupilot, ardupilot_params=params, gcs=a.gcs,
+                           setpoint=a.setpoint)  # fmt: skip
     try:
         m, _ = fly(a.mission, ms, opt, log=lambda s: print(s, file=sys.stderr, flush=True))
-    except (Px4NotFound, CannotFly) as e:
+    except (Px4NotFound, ArduPilotNotFound, CannotFly) as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except FlightError as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        print("companion: stopped by a signal; PX4 and sim-bridge stopped", file=sys.stderr)
+        print(f"companion: stopped by a signal; {'ArduCopter' if ardu else 'PX4 and sim-bridge'} stopped",
+              file=sys.stderr)  # fmt: skip
         return signals.exit_code()
     checks = evaluate_autopilot(m, ms)
     passed = all(ok for _, ok, _ in checks)
     m["passed"] = passed
     m["checks"] = [{"check": n, "passed": ok, "value": d} for n, ok, d in checks]
-    print(f"mission {ms.name} · autopilot {a.autopilot} ({m.get('px4_version')}) · seed {ms.seed}")
-    rows = [[k, json.dumps(m[k])] for k in ("min_surface_clearance_m", "min_clearance_per_obstacle_m",
+    version = m.get("px4_version") or m.get("autopilot_version")
+    print(f"mission {ms.name} · autopilot {a.autopilot} ({version}) · seed {ms.seed}")
+    rows = [[k, json.dumps(m.get(k))] for k in ("min_surface_clearance_m", "min_clearance_per_obstacle_m",
             "first_trap_time_s", "trap_escaped_time_s", "peak_height_m", "final_tracking_error_m",
             "estimate_final", "estimate_onsets", "estimator_fault_events",
-            "mission_real_time_factor", "px4_ulog", "truth_log", "tlog")]  # fmt: skip
+            "mission_real_time_factor", "px4_ulog", "truth_log", "tlog") + (("dataflash_log", "scored_on",
+            "position_estimate_vehicle_s", "takeoff_s") if ardu else ()) if k in m or not ardu]  # fmt: skip
     _print_table(["metric", "value"], rows)
     print()
     _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
@@ -510,12 +532,24 @@ def build_parser() -> argparse.ArgumentParser:
     from companion.campaign.cli import add_parser as add_campaign_parser
 
     run.add_argument("--from-campaign", metavar="ROWS:RUN", help=ROWSPEC_HELP)
-    run.add_argument("--autopilot", choices=("px4", "px4-sih"),
+    run.add_argument("--autopilot", choices=("px4", "px4-sih", "ardupilot-sitl"),
                      help="fly the mission with a real autopilot: px4 starts sim-bridge and PX4 SITL (none_iris), "
                      "takes off, flies the APF reference in OFFBOARD on the vehicle's clock, lands, and scores "
                      "the flight on sim-bridge's truth (metrics.json in --out, default out/NAME-px4); px4-sih "
                      "flies PX4's own physics (SIH) given the mission's vehicle: obstacles virtual, no faults, "
-                     "scored on PX4's estimate")  # fmt: skip
+                     "scored on PX4's estimate; ardupilot-sitl flies a stock ArduCopter on its own physics "
+                     "(run-arducopter +) in GUIDED: obstacles virtual, no faults, scored on its estimate")  # fmt: skip
+    run.add_argument("--ardupilot", metavar="DIR", help="ArduCopter SITL build (run-arducopter, arducopter); default "
+                     "$ARDUPILOT_SITL_DIR, else ../shared/sitl/ardupilot")  # fmt: skip
+    run.add_argument("--setpoint", choices=("position", "attitude"), default="position",
+                     help="--autopilot ardupilot-sitl: SET_POSITION_TARGET_LOCAL_NED (p_d, v_d) or SET_ATTITUDE_TARGET "
+                     "(attitude, and thrust as thrust: GUID_OPTIONS bit 3, scaled by MOT_THST_HOVER)")  # fmt: skip
+    run.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                     help="--autopilot ardupilot-sitl: an ArduCopter parameter from boot (repeatable), e.g. "
+                     "SIM_ENGINE_FAIL=4 SIM_ENGINE_MUL=0.6")  # fmt: skip
+    run.add_argument("--gcs", type=_udp_url, metavar="udp:HOST:PORT",
+                     help="--autopilot ardupilot-sitl: ArduCopter's second MAVLink port (SERIAL1) sends there, for "
+                     "a ground station beside the companion")  # fmt: skip
     run.add_argument("--px4", metavar="DIR", help="PX4 SITL build (bin/px4, etc/); default $PX4_SITL_DIR, else "
                      "../shared/sitl/px4")  # fmt: skip
     run.add_argument("--planner", choices=("estimate", "nominal"), default="estimate",
@@ -525,7 +559,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="--autopilot px4: the OFFBOARD client (pymavlink, default: less CPU and latency; mavsdk: "
                      "MAVSDK's Action/Offboard/Telemetry, raw telemetry through MavlinkDirect)")  # fmt: skip
     run.add_argument("--instance", type=int, default=0,
-                     help="PX4 instance 0..9 (simulator TCP 4560+N, offboard UDP 14540+N)")  # fmt: skip
+                     help="PX4 instance 0..9 (simulator TCP 4560+N, offboard UDP 14540+N); ArduCopter instance "
+                     "0..9 (MAVLink UDP 14550+10N, JSON 9002+10N)")  # fmt: skip
     run.set_defaults(func=cmd_mission_run)
 
     cmp_ = msub.add_parser(
@@ -637,7 +672,41 @@ def _udp_url(text: str) -> tuple[str, int]:
     return parts[1], int(parts[2])
 
 
+def cmd_offboard_ardupilot(a: argparse.Namespace, ms: Mission) -> int:
+    """ArduCopter in GUIDED (companion.autopilot.guided): estimate, GUIDED, arm, take-off, the
+    mission, land; scored on its estimate. Exit 0 only when flown and every criterion passed."""
+    from companion.autopilot.ardupilot_mission import fly_by_hand
+    from companion.autopilot.flight import FlightError
+    from companion.autopilot.orchestrate import evaluate_autopilot
+
+    if a.signing_key:
+        print("companion: error: --signing-key is not for --autopilot ardupilot", file=sys.stderr)
+        return EXIT_USAGE
+    if a.duration is not None:
+        ms = replace(ms, duration_s=a.duration)
+    tlog = a.tlog or _default_tlog(ms, "offboard-ardupilot")
+    try:
+        m, _ = fly_by_hand(ms, a.connect, a.setpoint, tlog, heartbeat_timeout_s=a.state_timeout,
+                           log=lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
+    except OSError as e:
+        print(f"companion: error: udp {a.connect[0]}:{a.connect[1]}: {e.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+    except FlightError as e:
+        print(f"companion: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    checks = evaluate_autopilot(m, ms)
+    passed = all(ok for _, ok, _ in checks)
+    _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
+    print(f"companion: offboard (ardupilot, GUIDED, {a.setpoint} setpoints) {'PASSED' if passed else 'FAILED'}: "
+          f"final |z1| {m['final_tracking_error_m']} m (estimate), position estimate at "
+          f"{m.get('position_estimate_vehicle_s')} s, take-off {m.get('takeoff_s')} s of vehicle time; "
+          f"recorded {tlog}")  # fmt: skip
+    return EXIT_OK if passed else EXIT_FAILED
+
+
 def cmd_offboard(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:
+    if a.autopilot == "ardupilot":
+        return cmd_offboard_ardupilot(a, ms)
     from companion.offboard import Offboard, OffboardRefused
 
     tlog = a.tlog or _default_tlog(ms, f"offboard-{a.autopilot}")

@@ -15,7 +15,7 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,13 @@ class AutopilotOptions:
     estimate: bool = True  # run the live effectiveness estimate and publish it
     planner_uses_estimate: bool = True  # … and bound the planner's force by the lift it says is left
     client: str = "pymavlink"  # the OFFBOARD client: "pymavlink" (flight.Px4Offboard) or "mavsdk" (mavsdk_flight)
+    # ArduCopter (--autopilot ardupilot-sitl / ardupilot): its build, its own physics' frame, parameters from
+    # boot (a --defaults file), a second MAVLink port for a ground station, the kind of setpoint
+    ardupilot_dir: str | None = None
+    ardupilot_model: str = "+"
+    ardupilot_params: dict = field(default_factory=dict)
+    gcs: tuple[str, int] | None = None
+    setpoint: str = "position"
 
 
 def check_vehicle(ms: Mission) -> None:
@@ -246,6 +253,10 @@ def fly(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) -> tup
         from companion.autopilot.sih import fly_px4_sih
 
         return fly_px4_sih(ms, opt, log)
+    if opt.autopilot == "ardupilot-sitl":  # ArduCopter's own physics, scored on its estimate
+        from companion.autopilot.ardupilot_mission import fly_ardupilot_sitl
+
+        return fly_ardupilot_sitl(ms, opt, log)
     return fly_px4(mission_path, ms, opt, log)
 
 

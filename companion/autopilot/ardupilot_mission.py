@@ -1,0 +1,148 @@
+"""Missions flown by a stock ArduCopter in GUIDED (guided.py), started by the companion or by hand.
+
+`companion mission run MISSION --autopilot ardupilot-sitl`: ArduCopter on its own physics
+(`run-arducopter +`, at --speedup F, default 5), with no simulator of this project in the
+loop, as `--autopilot px4-sih` does for PX4 (sih.py). What ArduCopter's own physics cannot
+carry: its vehicle is ArduPilot's SITL quad, not the mission's (the mission's vehicle only
+shapes the planner); the obstacles are virtual; the mission's motor faults and disturbances
+are not flown (the output says so); there is no truth, so every figure comes from
+ArduCopter's estimate (LOCAL_POSITION_NED) and the metrics say "scored_on": "estimate". The
+live ρ̂ estimate is off: its model is the mission's vehicle, which is not the one flying.
+
+`companion run MISSION --mode offboard --autopilot ardupilot --connect udpin:HOST:PORT`: the
+same GUIDED flight against an ArduCopter someone else started (stock parameters), scored
+the same way.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+from companion.autopilot import ardupilot as ap
+from companion.autopilot.flight import FlightRecord
+from companion.autopilot.guided import ArduCopterGuided
+from companion.autopilot.orchestrate import AutopilotOptions
+from companion.autopilot.sih import estimate_path_metrics, sih_mission
+from companion.mission.model import Mission
+
+# ArduCopter's own physics is not lockstep with the companion: it runs at --speedup × real
+# time whether the companion keeps up or not; at 5× the -O0 build and the companion kept up
+# on 2 shared cores (mission real-time factor 3.1–3.8 measured)
+SITL_DEFAULT_SPEEDUP = 5.0
+
+
+def _flight_report(fl: ArduCopterGuided, rec: FlightRecord, tlog: str | None) -> dict:
+    return {
+        "autopilot_version": rec.autopilot_version,
+        "autopilot_statustext": [{"t_s": round(t, 3), "severity": sev, "text": txt} for t, sev, txt in rec.statustext],
+        "phases_vehicle_s": {k: round(v, 3) for k, v in rec.phases.items()},
+        "events": [{"t_s": round(t, 3), "event": e} for t, e in rec.events],
+        "tlog": tlog,
+        "truth_log": None,
+        "link": rec.link,
+        "setpoint": fl.setpoint_kind,
+        "streams_legacy": fl.streams_legacy,
+        "hover_thrust": fl.hover_thrust,
+    }
+
+
+def _figures(rec: FlightRecord) -> dict:
+    """The flight's timings in vehicle seconds: position estimate, take-off, mission start."""
+    ph = rec.phases
+    out: dict = {}
+    if "estimate" in ph:
+        out["position_estimate_vehicle_s"] = round(ph["estimate"], 3)
+    if "take-off done" in ph and "take-off" in ph:
+        out["takeoff_s"] = round(ph["take-off done"] - ph["take-off"], 3)
+    return out
+
+
+def fly_guided(fl: ArduCopterGuided, ms: Mission, log=print, quiet: bool = False,
+               heartbeat_timeout_s: float = 60.0) -> tuple[float, float]:  # fmt: skip
+    """The GUIDED phases in order; returns (mission wall s, mission vehicle s)."""
+    fl.connect(wall_timeout_s=heartbeat_timeout_s)
+    fl.ready()
+    fl.arm_and_take_off()
+    fl.enter_offboard()
+    wall_mission, v_mission = time.monotonic(), fl.clock.s
+
+    def progress(t: float) -> None:
+        if not quiet and int(t) % 5 == 0:
+            s = fl.state
+            log(f"companion: t = {t:5.1f} s  p = ({s.p[0]:6.2f}, {s.p[1]:6.2f}, {s.p[2]:6.2f}) m (estimate)")
+
+    fl.fly(ms.duration_s, progress)
+    mission = time.monotonic() - wall_mission, fl.clock.s - v_mission
+    fl.land()
+    return mission
+
+
+def fly_ardupilot_sitl(ms: Mission, opt: AutopilotOptions, log=print) -> tuple[dict, FlightRecord]:
+    """Start ArduCopter on its own physics, fly the mission in GUIDED, land, stop; returns
+    (metrics, record). Raises ArduPilotNotFound, FlightError."""
+    src = ap.locate(opt.ardupilot_dir)
+    flown = sih_mission(ms)
+    dropped = len(ms.faults.windows) + len(ms.disturbances.windows)
+    log(f"companion: ArduCopter's own physics (model {opt.ardupilot_model}): obstacles are virtual, "
+        f"{f'{dropped} fault/disturbance window(s) of the mission not flown (no faults)' if dropped else 'no faults'}"
+        ", figures from ArduCopter's estimate")  # fmt: skip
+    speedup = opt.speed if opt.speed is not None else SITL_DEFAULT_SPEEDUP
+    out = Path(opt.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    work = out / "arducopter-work"
+    shutil.rmtree(work / "logs", ignore_errors=True)  # the DataFlash log reported is this flight's
+    extra: tuple[str, ...] = ()
+    if opt.gcs is not None:  # a second MAVLink port (SERIAL1) for a ground station beside the companion
+        extra = ("--serial1", f"udpclient:{opt.gcs[0]}:{opt.gcs[1]}")
+    wall0 = time.monotonic()
+    tlog = str(out / "session.tlog")
+    fl = ArduCopterGuided(flown, ("127.0.0.1", ap.mavlink_port(opt.instance)), tlog_path=tlog,
+                          log=(lambda s: None) if opt.quiet else log, takeoff_alt_m=opt.takeoff_alt_m,
+                          setpoint=opt.setpoint)  # fmt: skip
+    proc = None
+    try:
+        proc = ap.start(src, opt.ardupilot_model, opt.instance, work, dict(opt.ardupilot_params) or None,
+                        speedup=speedup, extra=extra)  # fmt: skip
+        log(f"companion: ArduCopter SITL (model {opt.ardupilot_model}, instance {opt.instance}, MAVLink to UDP "
+            f"{ap.mavlink_port(opt.instance)}) at --speedup {speedup:g}; its output in {proc.stdout_path}")  # fmt: skip
+        mission_wall, mission_vehicle = fly_guided(fl, flown, log, opt.quiet)
+    finally:
+        fl.close()
+        if proc is not None:
+            proc.stop()
+    rec = fl.rec
+    m = estimate_path_metrics(flown, rec)
+    m.update(_flight_report(fl, rec, tlog))
+    m.update(_figures(rec))
+    dataflash = proc.dataflash_log() if proc is not None else None
+    m.update({"autopilot": "ardupilot-sitl", "scored_on": "estimate", "faults_flown": False,
+              "ardupilot_model": opt.ardupilot_model, "ardupilot_params": dict(opt.ardupilot_params),
+              "dataflash_log": str(dataflash) if dataflash else None, "sim_speed_factor": speedup,
+              "arducopter_output": str(proc.stdout_path) if proc is not None else None})  # fmt: skip
+    rtf = round(mission_vehicle / mission_wall, 2) if mission_wall > 0 else None
+    m.update({"wall_time_s": round(time.monotonic() - wall0, 2), "mission_wall_s": round(mission_wall, 2),
+              "mission_real_time_factor": rtf})  # fmt: skip
+    return m, rec
+
+
+def fly_by_hand(ms: Mission, listen: tuple[str, int], setpoint: str = "position", tlog: str | None = None,
+                heartbeat_timeout_s: float = 10.0, log=print) -> tuple[dict, FlightRecord]:  # fmt: skip
+    """The GUIDED flight against an ArduCopter already running (its MAVLink to `listen`), scored
+    on its estimate. Raises FlightError."""
+    wall0 = time.monotonic()
+    flown = sih_mission(ms)
+    fl = ArduCopterGuided(flown, listen, tlog_path=tlog, log=log, setpoint=setpoint)
+    try:
+        mission_wall, mission_vehicle = fly_guided(fl, flown, log, heartbeat_timeout_s=heartbeat_timeout_s)
+    finally:
+        fl.close()
+    rec = fl.rec
+    m = estimate_path_metrics(flown, rec)
+    m.update(_flight_report(fl, rec, tlog))
+    m.update(_figures(rec))
+    m.update({"autopilot": "ardupilot", "scored_on": "estimate", "faults_flown": False,
+              "wall_time_s": round(time.monotonic() - wall0, 2), "mission_wall_s": round(mission_wall, 2),
+              "mission_real_time_factor": round(mission_vehicle / mission_wall, 2) if mission_wall > 0 else None})
+    return m, rec

@@ -21,11 +21,20 @@ from companion.estimation.passive import PassiveEstimate, estimate_absolute, est
 from companion.estimation.wrench import WrenchEstimator
 from companion.fault_monitor import FaultMonitor
 from companion.logs.flightlog import FlightLog, StateSeries
-from companion.logs.tlog_reader import LogError, TlogFile, dialect, read_tlog
+from companion.logs.tlog_reader import LogError, TlogFile, dialect, read_tlog_all
 from companion.mission.metrics import estimate_convergence
 from companion.mission.model import Mission
 from companion.mission.schema import ConfigError, load_mission
 from companion.reference import ReferenceGenerator
+from companion.replay_flights import (
+    ModelFit,
+    MotorEstimate,
+    absolute_for_flight,
+    all_weak_is_mismatch,
+    ensure_boots,
+    model_fit,
+    relative_for_flight,
+)
 from companion.state import TargetState
 from companion.wire import decode_state, encode_commands, f32
 
@@ -84,6 +93,26 @@ class ReplayResult:
     estimator_note: str
     by_sender: dict[str, int] = field(default_factory=dict)
     wrench: WrenchReplay | None = None  # the online wrench estimator along the recorded flight
+    per_flight: list[MotorEstimate] = field(default_factory=list)  # relative and absolute, per armed flight
+    fit: ModelFit | None = None  # the vehicle model checked against a foreign log
+    truth: bool = False  # the mission's fault schedule and target are this log's truth (own session)
+    others: list[ReplayResult] = field(default_factory=list)  # further logs in the same file
+    live: LiveRerun | None = None  # the offboard live estimator re-run on an autopilot session
+    why_no_estimate: str = ""
+
+
+@dataclass
+class LiveRerun:
+    """The live (offboard) estimator re-run on an autopilot session's recorded telemetry,
+    compared with the RHO1..4 it published then."""
+
+    t: np.ndarray  # published stamps (s, autopilot time)
+    rerun: np.ndarray  # (N, 4) the re-run's ρ̂ at each
+    published: np.ndarray  # (N, 4) RHO1..4 as published
+    events: list[tuple[float, str]]
+    published_events: list[tuple[float, str]]
+    max_abs_diff: float = 0.0
+    p99_abs_diff: float = 0.0
 
 
 @dataclass
@@ -242,32 +271,97 @@ def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
     return r
 
 
+def live_rerun(log: TlogFile, ms: Mission, vehicle_system: int | None) -> LiveRerun | None:
+    """Re-run the offboard live estimator (companion.estimation.live) on every message the
+    autopilot sent, in log order, and at each RHO1..4 this companion published then, take
+    the re-run's ρ̂: they should agree (the tlog records what was received and sent in order)."""
+    from companion.estimation.live import LiveEstimator
+
+    est = LiveEstimator(ms.vehicle)
+    t, mine, sent, pub_events = [], [], [], []
+    group: dict[int, float] = {}
+    group_ms = None
+    for _, msg in log.messages(set(dialect.mavlink_map)):
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if comp == COMPANION_COMPONENT:
+            kind = msg.get_type()
+            if kind == "NAMED_VALUE_FLOAT":
+                name = msg.format_attr("name")
+                if name.startswith("RHO") and name[3:].isdigit():
+                    if group_ms is not None and msg.time_boot_ms != group_ms:
+                        group = {}
+                    if not group:
+                        rho, _, _ = est.estimate()
+                        mine.append(rho)
+                        t.append(msg.time_boot_ms * 1e-3)
+                    group_ms = msg.time_boot_ms
+                    group[int(name[3:])] = msg.value
+                    if len(group) == 4:
+                        sent.append([group[i] for i in (1, 2, 3, 4)])
+            elif kind == "STATUSTEXT":
+                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+                if text.startswith("motor"):
+                    pub_events.append((est.time, text.rstrip("\x00")))
+            continue
+        if vehicle_system is not None and src != vehicle_system:
+            continue
+        est.feed(msg)
+    n = min(len(mine), len(sent))
+    if n == 0:
+        return None
+    a, b = np.array(mine[:n]), np.array(sent[:n])
+    d = np.abs(np.array(f32(a.ravel().tolist())) - b.ravel())
+    return LiveRerun(np.array(t[:n]), a, b, [(e.t, e.text) for e in est.events], pub_events,
+                     float(d.max()), float(np.percentile(d, 99)))  # fmt: skip
+
+
 def replay(path: str | Path, mission_path: str | None = None, estimator: str = "auto",
            progress: Callable[[float], None] | None = None) -> ReplayResult:  # fmt: skip
-    """Everything `companion replay` reports, for one log."""
+    """Everything `companion replay` reports, for every log in the file (the first one's
+    result carries the others in .others)."""
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator {estimator!r}: one of {', '.join(ESTIMATORS)}")
     path = Path(path)
     if not path.exists():
         raise LogError(f"{path}: no such file")
     ms, mission_note, meta = _find_mission(path, mission_path)
-    tfile = None
-    if path.suffix.lower() == ".ulg":
+    suffix = path.suffix.lower()
+    if suffix == ".ulg":
         from companion.logs.ulog_reader import read_ulog
 
         try:
-            log = read_ulog(path, progress)
+            parts = [(read_ulog(path, progress), None)]
         except ValueError as e:
             raise LogError(str(e)) from None
+    elif suffix == ".bin":
+        from companion.logs.dataflash_reader import read_dataflash
+
+        parts = [(read_dataflash(path, progress), None)]
     else:
-        log, tfile = read_tlog(path, progress)
+        parts = read_tlog_all(path, progress)
+    results = [_replay_one(log, tfile, ms, mission_note, meta, estimator) for log, tfile in parts]
+    first = results[0]
+    first.others = results[1:]
+    return first
+
+
+def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, mission_note: str, meta: dict,
+                estimator: str) -> ReplayResult:  # fmt: skip
+    ensure_boots(log)
+    if log.state is None and log.motors is None:
+        raise LogError(f"{log.path}: no vehicle telemetry (no state, no motor outputs) in "
+                       f"{log.valid_messages} valid messages"
+                       + (f" (log {log.log_index} of {log.logs_in_file})" if log.logs_in_file > 1 else ""))
     by_sender: dict[str, int] = {}
     if tfile is not None:
         for r in tfile.scan.records:
             key = f"{r[4]}/{r[5]}"
             by_sender[key] = by_sender.get(key, 0) + 1
     own = tfile is not None and log.counts.get("HIL_ACTUATOR_CONTROLS", 0) > 0
-    rerun = None
+    nvf = dialect.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+    published = tfile is not None and any(r[5] == COMPANION_COMPONENT and r[3] == nvf for r in tfile.scan.records)
+    truth = ms is not None and (own or bool(meta) or published)  # this companion's own session
+    rerun = live = None
     notes = []
     if own and ms is not None and estimator in ("auto", "adaptive"):
         rerun = rerun_session(tfile, ms)
@@ -275,24 +369,58 @@ def replay(path: str | Path, mission_path: str | None = None, estimator: str = "
             notes.append(f"adaptive law: re-ran this companion's controller on {len(rerun.t)} recorded states")
     if estimator == "adaptive" and rerun is None:
         notes.append("adaptive re-run not possible (needs this companion's direct-mode log and its mission)")
+    if published and not own and ms is not None and estimator in ("auto", "adaptive"):
+        live = live_rerun(tfile, ms, log.vehicle.system)
+        if live is not None:
+            notes.append(f"live estimator re-run on the recorded telemetry: {len(live.t)} published ρ̂ compared, "
+                         f"max |Δ| {live.max_abs_diff:.2g}")  # fmt: skip
     est = rel = wrench = None
-    if log.motors is not None:
+    fit = None
+    per_flight: list[MotorEstimate] = []
+    why = ""
+    if ms is not None and not truth and log.state is not None and estimator != "relative":
+        fit = model_fit(log.state, log.motors, ms.vehicle, log.flights)
+        if not fit.fits:
+            log.warnings.append(fit.note)
+    if log.motors is None:
+        why = "no motor outputs in the log: no motor estimate"
+        notes.append(why)
+    elif not log.flights:
+        why = "no armed flight in the log: no motor estimate"
+        notes.append(why)
+    else:
         expo = ms.vehicle.thrust_curve_k if ms is not None else _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5)
         rel = estimate_relative(log.motors, log.state, thrust_curve_k=expo)
-        if ms is not None and log.state is not None and estimator != "relative":
+        per_flight += [relative_for_flight(log.motors, log.state, fl, expo) for fl in log.flights]
+        model_ok = ms is not None and (fit is None or fit.fits)
+        if model_ok and log.state is not None and estimator != "relative":
             est = estimate_absolute(log.state, log.motors, ms.vehicle)
-            wrench = wrench_along(log.state, log.motors, ms.vehicle)
-            notes.append(f"wrench estimator (online, as flown): {len(wrench.events)} fault event(s)")
-        else:
+            abs_fl = [absolute_for_flight(est, log.state, fl) for fl in log.flights]
+            mismatch = None if truth else all_weak_is_mismatch(abs_fl)
+            if mismatch:
+                log.warnings.append(mismatch + "; no absolute estimate or fault events from this model")
+                est = None
+                fit = fit or ModelFit(False, mismatch)
+                fit.fits, fit.note = False, mismatch
+            else:
+                per_flight += abs_fl
+                if np.isfinite(est.rho).any():
+                    wrench = wrench_along(log.state, log.motors, ms.vehicle)
+                    notes.append(f"wrench estimator (online, as flown): {len(wrench.events)} fault event(s)")
+                else:
+                    notes.append(f"wrench estimator not run: {abs_fl[0].why_empty}")
+        elif ms is None:
+            notes.append("no vehicle model (no --mission): relative estimate only")
+        if est is None:
             est = rel
         notes.append(f"passive estimator, {est.note}")
-    else:
-        notes.append("no motor outputs in the log: no passive estimate")
     planner = None
     if ms is not None and log.state is not None and len(log.state) > 1:
         aligned = own or bool(meta)
         planner = planner_along(log.state, ms, aligned)
-    return ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender, wrench)
+    r = ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender, wrench)
+    r.per_flight, r.fit, r.truth, r.live, r.why_no_estimate = per_flight, fit, truth, live, why
+    return r
 
 
 def summary(r: ReplayResult) -> dict:
@@ -317,17 +445,39 @@ def summary(r: ReplayResult) -> dict:
             continue
         tail = e.rho[len(e.rho) * 2 // 3 :]
         med = np.array([np.nanmedian(c) if np.isfinite(c).any() else np.nan for c in tail.T])
-        w = e.weakest()
+        fl = [f for f in r.per_flight if f.mode == e.mode and f.rho is not None]
+        w = fl[-1].weakest if fl else None  # only where significantly the weakest, in the last flight
         out[key] = {"mode": e.mode, "note": e.note, "median_last_third": [None if np.isnan(x) else round(float(x), 4)
                                                                            for x in med],
-                    "weakest_motor": None if w is None else w + 1}  # fmt: skip
+                    "weakest_motor": w}  # fmt: skip
     if r.wrench is not None:
         wr = r.wrench
         out["wrench"] = {"final": [round(float(x), 4) for x in wr.rho[-1]],
                          "sd_final": [round(float(x), 4) for x in wr.sd[-1]], "fault_events": wr.events}  # fmt: skip
-        if r.mission is not None and r.mission.faults.windows:
+        if r.truth and r.mission.faults.windows:
             true = np.array([r.mission.faults.rho(float(x)) for x in wr.t])
             out["wrench"]["estimate_convergence"] = estimate_convergence(wr.t, true, wr.rho, r.mission)
+    out["logs_in_file"], out["log_index"] = L.logs_in_file, L.log_index
+    out["boots"] = [{"boot": b.index, "t_start_s": round(b.t_start, 3), "t_end_s": round(b.t_end, 3),
+                     "vehicle_clock_s": [round(b.clock_start_s, 3), round(b.clock_end_s, 3)],
+                     "state_samples": b.state_samples} for b in L.boots]  # fmt: skip
+    out["flights"] = [{"flight": f.index, "boot": f.boot, "t_start_s": round(f.t_start, 3),
+                       "t_end_s": round(f.t_end, 3), "arming_recorded": f.armed_recorded} for f in L.flights]
+    out["per_flight_estimates"] = [e.as_dict() for e in r.per_flight]
+    if r.why_no_estimate:
+        out["no_estimate"] = r.why_no_estimate
+    out["truth_from_mission"] = r.truth
+    if r.fit is not None:
+        out["model_fit"] = {"fits": r.fit.fits, "note": r.fit.note, **r.fit.checks}
+    if r.live is not None:
+        lv = r.live
+        out["live_rerun"] = {"compared": len(lv.t), "max_abs_diff": lv.max_abs_diff,
+                             "p99_abs_diff": lv.p99_abs_diff, "fault_events": lv.events,
+                             "published_fault_events": lv.published_events,
+                             "final_rerun": [round(float(x), 4) for x in lv.rerun[-1]],
+                             "final_published": [round(float(x), 4) for x in lv.published[-1]]}  # fmt: skip
+    if r.others:
+        out["other_logs"] = [summary(o) for o in r.others]
     if r.planner is not None:
         pl = r.planner
         mins = [float(np.min(pl.clearance[:, i])) if len(pl.t) else None for i in range(pl.clearance.shape[1])]
@@ -377,9 +527,34 @@ def write_csv(r: ReplayResult, path: str | Path) -> Path:
     return path
 
 
-def report_data(r: ReplayResult, metrics: dict | None = None, title: str | None = None):
+def report_data(r: ReplayResult, metrics: dict | None = None, title: str | None = None,
+                flight: int | None = None):  # fmt: skip
     """The report page's data for a replay (the best ρ estimate available: the re-run's
-    adaptive law, else the passive one)."""
+    adaptive law, else the passive one), of the whole log or of armed flight `flight` (1-based)."""
+    d = _report_data(r, metrics, title)
+    L = r.log
+    if flight is None:
+        d.title += f" · all of the log ({len(L.boots)} boot(s), {len(L.flights)} armed flight(s))"
+        return d
+    fl = L.flights[flight - 1]
+    a, b = fl.t_start, fl.t_end
+    d.title += f" · flight {fl.index} of {len(L.flights)} (boot {fl.boot}, {a:.1f}–{b:.1f} s)"
+
+    def cut(t, *arrays):
+        if t is None:
+            return (None, *arrays)
+        m = (t >= a) & (t <= b)
+        return (t[m], *[None if x is None else x[m] for x in arrays])
+
+    d.t, d.p, d.p_target, d.p_ref, d.z1, d.z3, d.z4 = cut(d.t, d.p, d.p_target, d.p_ref, d.z1, d.z3, d.z4)
+    d.rho_t, d.rho_hat, d.rho_true = cut(d.rho_t, d.rho_hat, d.rho_true)
+    d.motor_t, d.motor_u = cut(d.motor_t, d.motor_u)
+    d.events = [e for e in d.events if a <= e[0] <= b]
+    d.fault_windows = [(max(x, a), min(y, b)) for x, y in d.fault_windows if y > a and x < b]
+    return d
+
+
+def _report_data(r: ReplayResult, metrics: dict | None = None, title: str | None = None):
     from companion.report import Obstacle, ReportData
 
     L, ms = r.log, r.mission
@@ -390,7 +565,8 @@ def report_data(r: ReplayResult, metrics: dict | None = None, title: str | None 
     d.warnings = list(L.warnings)
     if ms is not None:
         d.obstacles = [Obstacle(o.x, o.y, o.r_c, o.z_o) for o in ms.obstacles]
-        d.fault_windows = [(w.start_s, min(w.end_s, L.duration_s)) for w in ms.faults.windows]
+        if r.truth:  # the mission's fault schedule is truth only for this companion's own sessions
+            d.fault_windows = [(w.start_s, min(w.end_s, L.duration_s)) for w in ms.faults.windows]
     aligned = r.planner is not None and r.planner.goal.startswith("the mission")
     if r.planner is not None:
         d.p_ref = r.planner.p_ref
@@ -405,7 +581,7 @@ def report_data(r: ReplayResult, metrics: dict | None = None, title: str | None 
         e = r.estimate
         d.rho_t, d.rho_hat = e.t, e.rho
         d.rho_label = "ρ̂ (passive, absolute)" if e.mode == "absolute" else "relative effectiveness (passive)"
-    if d.rho_t is not None and ms is not None and aligned:
+    if d.rho_t is not None and ms is not None and aligned and r.truth:
         d.rho_true = np.array([ms.faults.rho(float(x)) for x in d.rho_t])
     if L.motors is not None:
         d.motor_t, d.motor_u, d.motor_label = L.motors.t, L.motors.u, f"motor command (0..1) from {L.motors.source}"

@@ -67,13 +67,34 @@ def test_vehicle_damage_and_partial_record_are_reported_not_fatal(ardu):
     assert any(text == "armed" for _, text in flight.events)
 
 
-def test_estimator_runs_on_the_real_log_and_stays_in_0_1():
+def test_relative_estimator_on_the_real_log_per_flight_with_sigma_and_reasons():
+    """Per armed flight: ρ with σ and counts, or why not, and no motor called the weakest without a
+    difference over 2σ."""
     r = replay(ARDU)
     e = r.estimate
-    assert e is not None and e.mode == "relative"
-    finite = e.rho[np.isfinite(e.rho)]
-    assert finite.size > 1000 and finite.min() >= 0.0 and finite.max() <= 1.0
-    assert "relative" in r.estimator_note
+    assert e is not None and e.mode == "relative" and "relative" in r.estimator_note
+    flights = [f for f in r.per_flight if f.mode == "relative"]
+    assert len(flights) == len(r.log.flights) == 7
+    long = [f for f in flights if f.windows >= 10]
+    assert len(long) >= 3
+    for f in long:
+        assert min(f.rho) > 0.75, (f.flight, f.rho)  # measured 0.79-1
+        assert all(0.0 < s < 0.05 for s in f.sd) and f.samples >= f.windows * 3
+        assert f.weakest is None or sorted(f.rho)[1] - min(f.rho) > 0.02
+    short = [f for f in flights if f.rho is None]
+    assert short and all("samples of steady flight" in f.why_empty for f in short)  # the 4-5 s hops
+
+
+def test_relative_estimate_after_a_recorded_fault_reads_the_weak_motor(session):
+    """Behaviour, not range: ρ3 = 0.6 from 10 s; the commands alone say motor 3 is at 0.6 of the others."""
+    r = replay(session, estimator="relative")
+    e = r.relative
+    after = (e.t > 13.0) & np.all(np.isfinite(e.rho), axis=1)
+    assert after.sum() > 1000
+    assert np.nanmax(np.abs(e.rho[after, 2] - 0.6)) < 0.1
+    assert np.nanmax(np.abs(e.rho[after][:, [0, 1, 3]] - 1.0)) < 0.1
+    before = (e.t > 3.0) & (e.t < 10.0) & np.all(np.isfinite(e.rho), axis=1)
+    assert np.nanmin(e.rho[before]) > 0.9
 
 
 def test_cli_replays_the_real_log_with_warnings_and_exit_0(tmp_path):
@@ -84,7 +105,9 @@ def test_cli_replays_the_real_log_with_warnings_and_exit_0(tmp_path):
     assert "\r" not in out.stderr  # not a terminal: no progress bar
     assert "quadrotor, autopilot ArduPilot" in out.stdout
     rows = np.loadtxt(tmp_path / "s.csv", delimiter=",", skiprows=1)
-    assert rows.shape[0] == len(read_tlog(ARDU)[0].state) == 4987  # one row per state sample
+    # one row per state sample; the vehicle reboots in this log, and 2 samples of its two boots share a
+    # vehicle time (one of them was lost while the boots were keyed by vehicle time alone)
+    assert rows.shape[0] == len(read_tlog(ARDU)[0].state) == 4989
 
 
 def test_px4_ulog_replays_with_the_same_outputs(tmp_path):

@@ -65,6 +65,55 @@ class DamagedRegion:
 
 
 @dataclass
+class Boot:
+    """One run of the vehicle's clock: a log is split where that clock restarts (a reboot),
+    and each boot is placed on the log's own receive timestamps, so boots never interleave."""
+
+    index: int  # 1-based
+    t_start: float  # s, on the log's time axis
+    t_end: float
+    clock_start_s: float  # the vehicle's own clock (time since its boot) at t_start
+    clock_end_s: float
+    state_samples: int = 0
+
+
+@dataclass
+class Flight:
+    """An armed span of one boot (arming to disarming, or to the end of the boot)."""
+
+    index: int  # 1-based
+    boot: int  # 1-based
+    t_start: float
+    t_end: float
+    armed_recorded: bool = True  # False: the log says nothing of arming; the whole boot is taken
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end - self.t_start
+
+
+def flights_from_events(events: list[tuple[float, str]], boots: list[Boot], any_heartbeat: bool) -> list[Flight]:
+    """Armed spans per boot from the "armed"/"disarmed" events; a log without arming
+    information at all (a simulator API session) is one flight per boot."""
+    out: list[Flight] = []
+    for b in boots:
+        inside = [(t, text) for t, text in events if b.t_start <= t <= b.t_end and text in ("armed", "disarmed")]
+        if not inside and not any_heartbeat:
+            out.append(Flight(len(out) + 1, b.index, b.t_start, b.t_end, armed_recorded=False))
+            continue
+        start = None
+        for t, text in inside:
+            if text == "armed" and start is None:
+                start = t
+            elif text == "disarmed" and start is not None:
+                out.append(Flight(len(out) + 1, b.index, start, t))
+                start = None
+        if start is not None:
+            out.append(Flight(len(out) + 1, b.index, start, b.t_end))
+    return out
+
+
+@dataclass
 class FlightLog:
     path: str
     format: str  # "tlog" | "ulog"
@@ -80,6 +129,10 @@ class FlightLog:
     duration_s: float = 0.0
     warnings: list[str] = field(default_factory=list)
     imu: ImuSeries | None = None
+    boots: list[Boot] = field(default_factory=list)
+    flights: list[Flight] = field(default_factory=list)
+    log_index: int = 1  # which log of the file this is (a file can hold logs copied together)
+    logs_in_file: int = 1
 
     @property
     def valid_messages(self) -> int:

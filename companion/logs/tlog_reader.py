@@ -11,6 +11,7 @@ with their offsets, and an incomplete last record is reported, never fatal.
 
 from __future__ import annotations
 
+import collections
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -26,12 +27,14 @@ from pymavlink.dialects.v20 import all as dialect  # noqa: E402
 from companion import frames  # noqa: E402
 from companion.adapter import StateAdapter, TelemetryAdapter  # noqa: E402
 from companion.logs.flightlog import (  # noqa: E402
+    Boot,
     DamagedRegion,
     FlightLog,
     ImuSeries,
     MotorSeries,
     StateSeries,
     VehicleInfo,
+    flights_from_events,
 )
 from companion.mavfast import codec_for  # noqa: E402
 from companion.wire import decode_state  # noqa: E402
@@ -40,7 +43,9 @@ _crc = fastcrc.crc16.mcrf4xx
 V1, V2 = 0xFE, 0xFD
 OK, BAD_CRC, UNKNOWN = 0, 1, 2
 _CRC_EXTRA = {mid: bytes([cls.crc_extra]) for mid, cls in dialect.mavlink_map.items()}
-_MAX_GAP_US = 3_600_000_000  # a timestamp more than an hour from its neighbour is damage
+_MAX_GAP_US = 3_600_000_000  # a timestamp more than an hour from its neighbour is damage …
+_BACK_US = 1_000_000  # … and so is one going back by more than a second, …
+# … unless the next record agrees with it: then a new log starts there (files copied together)
 # heartbeat types that are not the vehicle (GCS, onboard computer, gimbal, ADS-B, camera, …)
 _NOT_VEHICLE = {5, 6, 18, 26, 27, 30, 31, 32, 33}
 _TYPE_NAMES = {1: "fixed wing", 2: "quadrotor", 3: "coaxial", 4: "helicopter", 13: "hexarotor", 14: "octorotor",
@@ -62,6 +67,7 @@ class TlogScan:
     partial_tail: int = 0
     bad_crc: dict[int, int] = field(default_factory=dict)
     size: int = 0
+    log_starts: list[int] = field(default_factory=list)  # record indices where a new log starts (after 0)
 
 
 def _frame_at(data: bytes, j: int, n: int):
@@ -139,9 +145,13 @@ def scan(data: bytes, progress: Callable[[float], None] | None = None) -> TlogSc
                 consistent = (end == n or n - end < 20 or data[end + 8] in (V1, V2)) and _resync(data, i, n) >= end
             if consistent:
                 ts = int.from_bytes(data[i : i + 8], "big")
-                if prev_ts is not None and abs(ts - prev_ts) > _MAX_GAP_US:
-                    out.damaged.append(DamagedRegion(i, 8, "implausible timestamp (the previous one is used)"))
-                    ts = prev_ts
+                if prev_ts is not None and (ts - prev_ts > _MAX_GAP_US or prev_ts - ts > _BACK_US):
+                    nxt = int.from_bytes(data[end : end + 8], "big") if end + 8 <= n else None
+                    if nxt is not None and -_BACK_US <= nxt - ts <= _MAX_GAP_US and status == OK:
+                        out.log_starts.append(len(recs))  # the next record agrees: a new log
+                    else:
+                        out.damaged.append(DamagedRegion(i, 8, "implausible timestamp (the previous one is used)"))
+                        ts = prev_ts
                 prev_ts = ts
                 if status == BAD_CRC:
                     bad[msgid] = bad.get(msgid, 0) + 1
@@ -177,6 +187,25 @@ class TlogFile:
             raise LogError(f"{path}: no valid MAVLink records in {len(self.data)} bytes (not a telemetry log?)")
         self._parser = dialect.MAVLink(None)
         self._parser.robust_parsing = True
+
+    def parts(self) -> list[TlogFile]:
+        """One view per log in the file (logs copied together into one file are split where a
+        new log's timestamps start); each view shares the bytes, has its own records."""
+        starts = [0, *self.scan.log_starts, len(self.scan.records)]
+        if len(starts) == 2:
+            return [self]
+        out = []
+        for k, (a, b) in enumerate(zip(starts, starts[1:])):
+            v = object.__new__(TlogFile)
+            v.path, v.data, v._parser = self.path, self.data, self._parser
+            recs = self.scan.records[a:b]
+            lo = recs[0][1] - 8
+            hi = recs[-1][2] if b < len(self.scan.records) else len(self.data) + 1
+            v.scan = TlogScan(recs, [d for d in self.scan.damaged if lo <= d.offset < hi],
+                              self.scan.partial_tail if b == len(self.scan.records) else 0,
+                              dict(self.scan.bad_crc) if k == 0 else {}, self.scan.size)  # fmt: skip
+            out.append(v)
+        return out
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -262,100 +291,185 @@ def _mode_text(hb) -> str:
         return f"custom mode {hb.custom_mode}"
 
 
+def _damage_warnings(damaged: list[DamagedRegion], few: int = 3) -> list[str]:
+    """One line per region for a few, else one line: counts by kind and the first offsets."""
+    if len(damaged) <= few:
+        return [f"damaged region at byte {d.offset} ({d.length} bytes): {d.reason}" for d in damaged]
+    kinds: dict[str, list[int]] = {}
+    for d in damaged:
+        kinds.setdefault(d.reason, []).append(d.length)
+    what = "; ".join(f"{len(v)} × {k} ({sum(v)} bytes)" for k, v in sorted(kinds.items(), key=lambda kv: -len(kv[1])))
+    first = ", ".join(f"{d.offset} ({d.length} bytes)" for d in damaged[:few])
+    return [f"{len(damaged)} damaged regions, skipped: {what}; the first at bytes {first}"]
+
+
+# a vehicle clock going back by more than this: the vehicle restarted (a new boot)
+_REBOOT_BACK_US = 1_000_000
+
+
+def _vehicle_us(kind: str, msg) -> int | None:
+    """The vehicle-clock stamp (µs since its boot) of a timed message."""
+    if kind in ("HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "HIL_STATE_QUATERNION",
+                "HIGHRES_IMU", "HIL_SENSOR", "RAW_IMU"):  # fmt: skip
+        return int(msg.time_usec)
+    ms = getattr(msg, "time_boot_ms", None)
+    return None if ms is None else int(ms) * 1000
+
+
 def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None) -> tuple[FlightLog, TlogFile]:
-    """A tlog → FlightLog (state through the one state path, motors, events, damage)."""
-    log = TlogFile(path, None if progress is None else (lambda f: progress(0.6 * f)))
+    """A tlog → FlightLog of its first log (state through the one state path, motors, events,
+    damage, boots and flights); read_tlog_all for every log in the file."""
+    return read_tlog_all(path, progress)[0]
+
+
+def read_tlog_all(path: str | Path,
+                  progress: Callable[[float], None] | None = None) -> list[tuple[FlightLog, TlogFile]]:  # fmt: skip
+    """Every log in a tlog file (usually one; logs copied together are split), each with its
+    own vehicle, time base, boots and flights."""
+    whole = TlogFile(path, None if progress is None else (lambda f: progress(0.6 * f)))
+    parts = whole.parts()
+    n_all = len(whole.scan.records)
+    out = []
+    done = 0
+    for k, part in enumerate(parts):
+        sub = None
+        if progress is not None:
+            base, share = 0.6 + 0.4 * done / n_all, 0.4 * len(part.scan.records) / n_all
+            sub = lambda f, base=base, share=share: progress(base + share * f)  # noqa: E731
+        flight = _read_part(part, path, sub)
+        flight.log_index, flight.logs_in_file = k + 1, len(parts)
+        if len(parts) > 1:
+            flight.warnings.insert(0, f"this file holds {len(parts)} logs (copied together?); this is log {k + 1}, "
+                                      f"records {done}..{done + len(part.scan.records) - 1}")  # fmt: skip
+        done += len(part.scan.records)
+        out.append((flight, part))
+    if progress is not None:
+        progress(1.0)
+    return out
+
+
+def _read_part(log: TlogFile, path: str | Path, progress: Callable[[float], None] | None) -> FlightLog:
+    """One log of a file → FlightLog."""
     veh = detect_vehicle(log)
     counts = log.counts()
     sysid = veh.system
     # state: the simulator API's batches (closed by HIL_STATE_QUATERNION), else autopilot telemetry
     if counts.get("HIL_STATE_QUATERNION", 0) > 0:
-        adapter = StateAdapter(drop_stale=False)
+        new_adapter: Callable[[], StateAdapter] = lambda: StateAdapter(drop_stale=False)  # noqa: E731
     else:
         local = counts.get("LOCAL_POSITION_NED", 0) >= 0.5 * counts.get("GLOBAL_POSITION_INT", 0)
-        adapter = TelemetryAdapter(
-            "local" if local or not counts.get("GLOBAL_POSITION_INT") else "global", drop_stale=False
-        )
-    rows: dict[int, tuple] = {}
+        where = "local" if local or not counts.get("GLOBAL_POSITION_INT") else "global"
+        new_adapter = lambda: TelemetryAdapter(where, drop_stale=False)  # noqa: E731
+    adapter = new_adapter()
+    rows: dict[tuple[int, int], tuple] = {}
     offset_us = None  # vehicle clock − tlog clock, from the latest vehicle-timed message
     motors: dict[str, list] = {}
-    events: list[tuple[int, str]] = []
+    events: list[tuple[int, int, str]] = []  # (boot, vehicle µs, text)
     prev_mode = prev_armed = None
     wanted = _STATE_IDS | _MOTOR_IDS | _EVENT_IDS | _IMU_IDS
     imu_kind = next((k for k in _IMU if counts.get(k)), None)
     imu: list = []
     n_rec = len(log.scan.records)
+    # boots: [first tlog µs, first vehicle µs, last vehicle µs] each
+    boots: list[list[int]] = []
+    any_hb = False
     for k, (ts, msg) in enumerate(log.messages(wanted)):
         if progress is not None and k % 20000 == 0:
-            progress(0.6 + 0.35 * k / n_rec)
+            progress(min(1.0, k / n_rec))
         kind = msg.get_type()
         src = msg.get_srcSystem()
         if kind == "HEARTBEAT":
             if (src, msg.get_srcComponent()) != (veh.system, veh.component):
                 continue
+            any_hb = True
             if offset_us is None:
                 continue
             armed = bool(msg.base_mode & 128)
             mode = _mode_text(msg)
             if armed != prev_armed:
-                events.append((ts + offset_us, "armed" if armed else "disarmed"))
+                events.append((len(boots) - 1, ts + offset_us, "armed" if armed else "disarmed"))
                 prev_armed = armed
             if mode != prev_mode:
-                events.append((ts + offset_us, f"mode {mode}"))
+                events.append((len(boots) - 1, ts + offset_us, f"mode {mode}"))
                 prev_mode = mode
             continue
         if kind == "STATUSTEXT":
-            if offset_us is not None:
+            if offset_us is not None and src == sysid:
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-                events.append((ts + offset_us, text))
+                events.append((len(boots) - 1, ts + offset_us, text))
             continue
         if sysid is not None and src != sysid:
             continue
+        us = _vehicle_us(kind, msg)
+        if us is None:
+            continue
+        if not boots or us < boots[-1][2] - _REBOOT_BACK_US:
+            boots.append([ts, us, us])  # the vehicle's clock restarted: a new boot
+            prev_armed = prev_mode = None
+            adapter = new_adapter()  # no state carried across a reboot
+        elif us > boots[-1][2]:
+            boots[-1][2] = us
+        b = len(boots) - 1
+        offset_us = us - ts
         if kind in _IMU:
             if kind == imu_kind:
-                us = msg.time_usec if hasattr(msg, "time_usec") else msg.time_boot_ms * 1000
-                imu.append((us, *_imu_sample(msg, _IMU[kind])))
+                imu.append((b, us, *_imu_sample(msg, _IMU[kind])))
             continue
         if kind in ("HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS"):
-            us = msg.time_usec
-            offset_us = us - ts
             if kind == "HIL_ACTUATOR_CONTROLS":
                 vals = list(msg.controls[:4])
             elif kind == "SERVO_OUTPUT_RAW":
                 vals = [msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw]
             else:
                 vals = list(msg.actuator[:4])
-            motors.setdefault(kind, []).append((us, vals))
+            motors.setdefault(kind, []).append((b, us, vals))
             continue
         fields = adapter.feed(msg)
-        if kind != "HIL_STATE_QUATERNION":
-            offset_us = msg.time_boot_ms * 1000 - ts
-        else:
-            offset_us = msg.time_usec - ts
         if fields is not None:
-            rows[fields.time_usec] = fields  # one state per vehicle time (telemetry repeats it)
+            rows[(b, fields.time_usec)] = fields  # one state per vehicle time (telemetry repeats it)
     flight = FlightLog(str(path), "tlog", veh, None, None, counts=counts, damaged=log.scan.damaged,
                        bad_crc=dict(log.scan.bad_crc), partial_tail=log.scan.partial_tail)  # fmt: skip
+    # each boot on the log's receive clock: its start where its first record came (never
+    # before the previous boot's end), then its own clock; t = 0 at the first state sample
+    starts: list[float] = []
+    for b, (ts_first, _, _) in enumerate(boots):
+        s0 = (ts_first - boots[0][0]) * 1e-6
+        if b:
+            prev = boots[b - 1]
+            s0 = max(s0, starts[-1] + (prev[2] - prev[1]) * 1e-6)
+        starts.append(s0)
+
+    def place(b: int, us: int) -> float:
+        return starts[b] + (us - boots[b][1]) * 1e-6
+
+    shift = 0.0  # t = 0 at the log's first vehicle-timed record; a simulator session's at its first state
+    if rows and counts.get("HIL_STATE_QUATERNION", 0) > 0:
+        shift = place(*min(rows))
+
+    def tt(b: int, us: float) -> float:
+        return place(b, int(us)) - shift
+
     if rows:
-        times = sorted(rows)
-        states = [decode_state(rows[u]) for u in times]
-        t0 = times[0]
+        keys = sorted(rows)  # by boot, then vehicle time: monotonic on the placed axis
+        states = [decode_state(rows[k]) for k in keys]
         flight.state = StateSeries(
-            (np.array(times, dtype=float) - t0) * 1e-6,
+            np.array([tt(b, u) for b, u in keys]),
             np.array([s.p for s in states]), np.array([s.v for s in states]),
             np.array([s.q for s in states]), np.array([s.omega for s in states]),
         )  # fmt: skip
-        flight.duration_s = float(flight.state.t[-1])
-        first_ts = next(r[0] for r in log.scan.records)
-        flight.t0_unix = first_ts * 1e-6
+        flight.duration_s = float(flight.state.t[-1] - flight.state.t[0])
+        flight.t0_unix = (boots[0][0] + shift * 1e6) * 1e-6
+        per_boot = collections.Counter(b for b, _ in keys)
     else:
-        t0 = 0
+        per_boot = collections.Counter()
         flight.warnings.append("no vehicle state (LOCAL_POSITION_NED/GLOBAL_POSITION_INT with ATTITUDE*) in the log")
+    flight.boots = [Boot(b + 1, tt(b, u0), tt(b, u1), u0 * 1e-6, u1 * 1e-6, per_boot.get(b, 0))
+                    for b, (_, u0, u1) in enumerate(boots)]  # fmt: skip
     if motors:
         kind = max(motors, key=lambda k: len(motors[k]))
-        ser = motors[kind]
-        raw = np.array([v for _, v in ser], dtype=float)
-        t = (np.array([u for u, _ in ser], dtype=float) - t0) * 1e-6
+        ser = sorted(motors[kind], key=lambda x: (x[0], x[1]))
+        raw = np.array([v for _, _, v in ser], dtype=float)
+        t = np.array([tt(b, u) for b, u, _ in ser])
         if kind == "SERVO_OUTPUT_RAW" or np.nanmax(raw) > 2.0:
             u = np.clip((raw - 1000.0) / 1000.0, 0.0, 1.0)
             source = f"{kind} (PWM, normalized as 1000-2000 µs)"
@@ -364,13 +478,17 @@ def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None)
             source = f"{kind} (normalized 0..1)"
         flight.motors = MotorSeries(t, u, raw, source)
     if imu:
+        imu.sort(key=lambda x: (x[0], x[1]))
         units = "m/s², rad/s" if _IMU[imu_kind] else "mG, mrad/s"
-        flight.imu = ImuSeries((np.array([x[0] for x in imu], dtype=float) - t0) * 1e-6,
-                               np.array([x[1] for x in imu]), np.array([x[2] for x in imu]),
+        flight.imu = ImuSeries(np.array([tt(x[0], x[1]) for x in imu]),
+                               np.array([x[2] for x in imu]), np.array([x[3] for x in imu]),
                                f"{imu_kind} ({units}, body FRD as logged; kept in FLU, SI)")  # fmt: skip
-    flight.events = sorted(((u - t0) * 1e-6, text) for u, text in events)
-    for d in flight.damaged:
-        flight.warnings.append(f"damaged region at byte {d.offset} ({d.length} bytes): {d.reason}")
+    flight.events = sorted((tt(b, u), text) for b, u, text in events)
+    flight.flights = flights_from_events(flight.events, flight.boots, any_hb)
+    if len(flight.boots) > 1:
+        flight.warnings.append(f"the vehicle's clock restarts {len(flight.boots) - 1} time(s) in this log "
+                               f"(reboot): {len(flight.boots)} boots, each on its own time base")  # fmt: skip
+    flight.warnings += _damage_warnings(flight.damaged)
     for mid, c in sorted(flight.bad_crc.items()):
         cls = dialect.mavlink_map.get(mid)
         flight.warnings.append(f"{c} packets of message id {mid} ({cls.msgname if cls else '?'}) fail their CRC "
@@ -378,6 +496,4 @@ def read_tlog(path: str | Path, progress: Callable[[float], None] | None = None)
     if flight.partial_tail:
         flight.warnings.append(f"incomplete last record: {flight.partial_tail} bytes at byte "
                                f"{len(log.data) - flight.partial_tail}")  # fmt: skip
-    if progress is not None:
-        progress(1.0)
-    return flight, log
+    return flight

@@ -389,10 +389,10 @@ def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, miss
         why = "no armed flight in the log: no motor estimate"
         notes.append(why)
     else:
-        expo = ms.vehicle.thrust_curve_k if ms is not None else _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5)
+        model_ok = ms is not None and (fit is None or fit.fits)
+        expo = ms.vehicle.thrust_curve_k if model_ok else _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5)
         rel = estimate_relative(log.motors, log.state, thrust_curve_k=expo)
         per_flight += [relative_for_flight(log.motors, log.state, fl, expo) for fl in log.flights]
-        model_ok = ms is not None and (fit is None or fit.fits)
         if model_ok and log.state is not None and estimator != "relative":
             est = estimate_absolute(log.state, log.motors, ms.vehicle)
             abs_fl = [absolute_for_flight(est, log.state, fl) for fl in log.flights]

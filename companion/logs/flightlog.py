@@ -101,7 +101,8 @@ def flights_from_events(events: list[tuple[float, str]], boots: list[Boot], any_
         if not inside and not any_heartbeat:
             out.append(Flight(len(out) + 1, b.index, b.t_start, b.t_end, armed_recorded=False))
             continue
-        start = None
+        # a log that starts armed (DataFlash logs from arming, an in-air restart) says so by disarming first
+        start = b.t_start if inside and inside[0][1] == "disarmed" else None
         for t, text in inside:
             if text == "armed" and start is None:
                 start = t

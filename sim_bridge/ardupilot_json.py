@@ -42,7 +42,6 @@ plant's curve, as for HIL_ACTUATOR_CONTROLS (companion.wire.decode_commands).
 
 from __future__ import annotations
 
-import json
 import math
 import select
 import socket
@@ -51,7 +50,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from companion.frames import flu_to_frd, quat_conj, quat_enu_flu_to_ned_frd, quat_rotate
+from companion.frames import quat_conj, quat_enu_flu_to_ned_frd, quat_rotate
 from companion.mission.model import Mission
 from companion.vehicle import VehicleParams
 from companion.wire import decode_commands
@@ -61,7 +60,6 @@ from sim_bridge.server import MAV_CMD_MISSION_EPOCH, PeerTimeout, TruthLog
 MAGIC_16 = 18458
 MAGIC_32 = 29569
 _HEADER = struct.Struct("<HHI")
-_SIZES = {MAGIC_16: _HEADER.size + 2 * 16, MAGIC_32: _HEADER.size + 2 * 32}
 BASE_PORT = 9002  # + 10 · instance (SITL's JSON backend)
 CONTROL_POLL_S = 0.1  # simulated seconds between reads of the control port
 
@@ -90,19 +88,21 @@ class ServoPacket:
     pwm: tuple[int, ...]  # µs per output channel (16 or 32)
 
 
+_PACKETS = {MAGIC_16: struct.Struct("<HHI16H"), MAGIC_32: struct.Struct("<HHI32H")}
+
+
 def parse_servo_packet(data: bytes) -> ServoPacket:
     """One of ArduPilot's servo datagrams → ServoPacket; PacketError names what is wrong."""
     if len(data) < 2:
         raise PacketError("short", f"servo packet of {len(data)} bytes")
-    (magic,) = struct.unpack_from("<H", data)
-    size = _SIZES.get(magic)
-    if size is None:
+    magic = data[0] | data[1] << 8
+    fmt = _PACKETS.get(magic)
+    if fmt is None:
         raise PacketError("bad magic", f"bad magic {magic} (ArduPilot sends {MAGIC_16} or {MAGIC_32})")
-    if len(data) != size:
-        raise PacketError("bad length", f"servo packet of {len(data)} bytes, magic {magic} needs {size}")
-    _, rate, count = _HEADER.unpack_from(data)
-    n = (size - _HEADER.size) // 2
-    return ServoPacket(rate, count, struct.unpack_from(f"<{n}H", data, _HEADER.size))
+    if len(data) != fmt.size:
+        raise PacketError("bad length", f"servo packet of {len(data)} bytes, magic {magic} needs {fmt.size}")
+    v = fmt.unpack(data)
+    return ServoPacket(v[1], v[2], v[3:])
 
 
 def build_servo_packet(frame_rate: int, frame_count: int, pwm: tuple[int, ...] | list[int]) -> bytes:
@@ -139,24 +139,27 @@ def motor_channels(p: VehicleParams) -> tuple[int, ...]:
 
 def thrusts_from_pwm(pwm: tuple[int, ...], channels: tuple[int, ...], p: VehicleParams) -> list[float]:
     """The mission's motor thrusts (N) from a servo packet's PWM (motor i reads channels[i])."""
-    return decode_commands([pwm_to_command(pwm[c]) for c in channels], p)
+    return decode_commands([min(max((pwm[c] - 1000) * 1e-3, 0.0), 1.0) for c in channels], p)  # pwm_to_command
+
+
+_ANSWER = ('{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},"position":[%r,%r,%r],'
+           '"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r]}\n')  # fmt: skip
 
 
 def state_answer(t: float, p_enu, v_enu, q_enu_flu, w_flu, acc_enu, g: float) -> bytes:
     """The JSON line ArduPilot reads: the truth in NED/FRD. acc_enu is the world
-    acceleration over the frame; the accelerometer reads specific force a − g."""
-    q = quat_enu_flu_to_ned_frd(tuple(q_enu_flu))
+    acceleration over the frame; the accelerometer reads specific force a − g. Written
+    by hand (a format, not json.dumps: a third of the frame's cost), compact, shortest
+    round-trip floats; ValueError where a value is not finite (JSON has no NaN)."""
+    q = quat_enu_flu_to_ned_frd((q_enu_flu[0], q_enu_flu[1], q_enu_flu[2], q_enu_flu[3]))
     f_ned = (acc_enu[1], acc_enu[0], -acc_enu[2] - g)  # a_ned − (0, 0, g)
-    f_frd = quat_rotate(quat_conj(q), f_ned)
-    gyro = flu_to_frd(tuple(w_flu))
-    obj = {
-        "timestamp": t,
-        "imu": {"gyro": list(gyro), "accel_body": list(f_frd)},
-        "position": [p_enu[1], p_enu[0], -p_enu[2]],
-        "velocity": [v_enu[1], v_enu[0], -v_enu[2]],
-        "quaternion": list(q),
-    }
-    return (json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode()
+    f = quat_rotate(quat_conj(q), f_ned)
+    vals = (float(t), float(w_flu[0]), -float(w_flu[1]), -float(w_flu[2]), f[0], f[1], f[2],
+            float(p_enu[1]), float(p_enu[0]), -float(p_enu[2]), float(v_enu[1]), float(v_enu[0]), -float(v_enu[2]),
+            q[0], q[1], q[2], q[3])  # fmt: skip
+    if not math.isfinite(math.fsum(vals)):
+        raise ValueError(f"state not finite at t = {t!r}: {vals}")
+    return (_ANSWER % vals).encode()
 
 
 @dataclass
@@ -347,6 +350,9 @@ class ArduPilotJsonServer:
                 completed = True
         except KeyboardInterrupt:
             pass  # stopped by a signal: the truth so far is still written
+        except ValueError as e:  # the truth model left the finite numbers: nothing sane to answer
+            self.ended = str(e)
+            self.log(f"sim-bridge: {e}")
         wall = time.perf_counter() - (t_first if t_first is not None else wall0)
         self.truth.trim()
         epoch = eng.epoch_s if math.isfinite(eng.epoch_s) else None

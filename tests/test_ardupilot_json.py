@@ -113,6 +113,11 @@ def test_specific_force_follows_attitude_and_acceleration() -> None:
     assert d["imu"]["accel_body"] == pytest.approx([1.0, 0.0, -g], abs=1e-9)
 
 
+def test_a_state_that_is_not_finite_is_never_answered() -> None:
+    with pytest.raises(ValueError, match="not finite"):
+        state_answer(0.0, (math.nan, 0, 0), (0, 0, 0), (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 9.81)
+
+
 def test_frame_counts_are_classified() -> None:
     assert classify(None, 17) == "new"
     assert classify(4, 5) == "new"

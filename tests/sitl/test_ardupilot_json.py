@@ -92,6 +92,15 @@ class Copter:
         self.m.mav.command_long_send(self.m.target_system, self.m.target_component, cmd, 0, *p)
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a live process (Linux /proc), NaN where unreadable."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
     if proc.poll() is None:
         proc.send_signal(sig)
@@ -146,6 +155,7 @@ def test_arducopter_takes_off_holds_and_lands_on_the_json_backend(tmp_path: Path
     finally:
         # ArduCopter first, while sim-bridge still answers (blocked on a silent JSON port it
         # ignores SIGTERM), then sim-bridge, which writes the truth on SIGTERM
+        cpu_sb, cpu_ap = _cpu_s(sb.pid), _cpu_s(ap.pid)
         t_stop = time.monotonic()
         _stop(ap)
         ap_stop_wall = time.monotonic() - t_stop
@@ -166,7 +176,8 @@ def test_arducopter_takes_off_holds_and_lands_on_the_json_backend(tmp_path: Path
           f"mean {err.mean():.3f} m over {t_settle:.1f}..{t_settle + 10:.1f} s, disarmed at {t_disarmed:.1f} s "
           f"({wall_flight:.1f} s wall), lockstep ×{rtf:.2f} ({meta['sim_time_s']:.1f} s in "
           f"{meta['wall_time_s']:.1f} s), ArduCopter's clock − sim-bridge's {offset * 1e3:+.0f} ms, "
-          f"ArduCopter stopped in {ap_stop_wall:.1f} s, frames {meta['json']}")  # fmt: skip
+          f"ArduCopter stopped in {ap_stop_wall:.1f} s, CPU s: sim-bridge {cpu_sb:.1f}, ArduCopter {cpu_ap:.1f}, "
+          f"frames {meta['json']}")  # fmt: skip
     assert abs(offset) < 0.2, f"ArduCopter's clock is {offset:+.3f} s off sim-bridge's: hold window not on the truth"
     assert hold.sum() > 9000, "the truth log does not cover the hold"
     assert t_hold_end - t_settle >= 10.0

@@ -184,6 +184,18 @@ def test_a_vehicle_arducopter_cannot_hover_is_refused_with_the_reason() -> None:
     assert why_not(v) is None
 
 
+def test_the_parameter_file_tool_writes_or_refuses_in_one_line(tmp_path: Path, capsys) -> None:
+    from companion.autopilot.ardupilot_vehicle import main
+
+    out = tmp_path / "v.parm"
+    assert main([str(MISSION), str(out)]) == 0
+    lines = dict(line.split() for line in out.read_text().splitlines())
+    assert lines["MOT_THST_HOVER"] == "0.3372" and lines["FRAME_TYPE"] == "1"
+    assert main([str(ROOT / "configs" / "missions" / "paper.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "hover thrust 0.067" in err
+
+
 # --- lockstep over UDP ------------------------------------------------------------------------
 
 

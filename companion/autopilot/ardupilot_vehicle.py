@@ -83,3 +83,33 @@ def write_parm(params: dict[str, float], path) -> None:
     with open(path, "w") as f:
         for k, v in params.items():
             f.write(f"{k} {v:.9g}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m companion.autopilot.ardupilot_vehicle MISSION.toml [OUT.parm]`: the vehicle's
+    ArduCopter parameters as a .parm file (stdout without OUT); exit 2 with one line where
+    the mission is bad or ArduCopter cannot fly its vehicle."""
+    import sys
+
+    from companion.mission.schema import ConfigError, load_mission
+
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) not in (1, 2):
+        print("usage: python -m companion.autopilot.ardupilot_vehicle MISSION.toml [OUT.parm]", file=sys.stderr)
+        return 2
+    try:
+        params = vehicle_params(load_mission(args[0]).vehicle)
+    except (ConfigError, UnflyableVehicle) as e:
+        print(f"ardupilot_vehicle: error: {args[0]}: {e}" if isinstance(e, UnflyableVehicle) else
+              f"ardupilot_vehicle: error: {e}", file=sys.stderr)  # fmt: skip
+        return 2
+    if len(args) == 2:
+        write_parm(params, args[1])
+    else:
+        for k, v in params.items():
+            print(f"{k} {v:.9g}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

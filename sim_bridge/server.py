@@ -30,6 +30,7 @@ from companion.link import TcpServerEndpoint, UdpEndpoint
 from companion.mission.model import Mission
 from companion.wire import decode_commands
 from sim_bridge import px4_api
+from sim_bridge.control import MAV_CMD_MISSION_EPOCH, ControlPort  # noqa: F401 (re-exported)
 from sim_bridge.engine import SimEngine
 from sim_bridge.hil_sensors import HilSensors
 from sim_bridge.vehicle_face import VehicleFace
@@ -42,7 +43,6 @@ PLAYOUT_MAX_AHEAD_US = 1_000_000  # playout: a command stamped further ahead is 
 FINAL_REPEATS = 4  # real time: the last batch goes out this many more times (nothing answers it)
 FINAL_REPEAT_S = 0.01
 CONTROL_POLL_INTERVALS = 25  # the control port is read this often (0.1 s of simulated time at 250 Hz)
-MAV_CMD_MISSION_EPOCH = 31010  # MAV_CMD_USER_1 on the control port: param1 = mission t = 0, simulated ms
 
 
 class PeerTimeout(Exception):
@@ -208,10 +208,9 @@ class LockstepServer:
         self.playout = PlayoutBuffer() if playout else None
         if playout and not tcp:
             self.link.spin_s = 0.0  # commands come well ahead of their time: no need to poll
-        self.control = None
-        if control is not None:  # mission epoch commands (see _poll_control)
-            self.control = UdpEndpoint(1, 200, bind=control)
-            self.control.lock_peer = False
+        self.control: ControlPort | None = None
+        if control is not None:  # the mission's epoch, and a client outside the lockstep to pace to (control.py)
+            self.control = ControlPort(control, self.engine.set_epoch, self.log)
             self.engine.set_epoch(math.inf)  # no fault, no disturbance before the mission has begun
         # PX4 SITL answers nothing until its clock has advanced: free-run until it does
         self.free_run = free_run
@@ -226,6 +225,7 @@ class LockstepServer:
         self._last_usec = -1
         self._batch: list = []  # the last batch sent, as (codec, message arguments)
         self.resends = 0
+        self.lagged_answers = 0  # actuator messages stamped before the last batch, used as its answer
         if allow is not None:
             self.link.allowed = set(allow)
         if signing_key is not None:
@@ -284,6 +284,8 @@ class LockstepServer:
             stats.reject("actuator time ahead of the simulator")
             return False
         self._last_usec = msg.time_usec
+        if msg.time_usec != self.engine.time_usec:  # an answer to an earlier batch (see the summary)
+            self.lagged_answers += 1
         return True
 
     def _await_controls(self):
@@ -404,9 +406,10 @@ class LockstepServer:
                    "mode": "lockstep" if self.speed is None else f"real time ×{self.speed:g}",
                    "deadline_misses": self.deadline_misses, "intervals": max(n - 1, 0),
                    "deadline_miss_times_s": self.miss_times[:100], "completed": completed,
-                   "batches_resent": self.resends, "mission_epoch_s": epoch,
+                   "batches_resent": self.resends, "lagged_answers": self.lagged_answers, "mission_epoch_s": epoch,
                    "free_run_intervals": self.free_run_intervals, "ended": self.ended,
-                   "saturated": px4_api.saturation_counts()}  # fmt: skip
+                   "saturated": px4_api.saturation_counts(),
+                   "client_gate": self.control.stats.as_dict() if self.control is not None else None}  # fmt: skip
         if self.playout is not None:
             summary["playout"] = self.playout.stats.as_dict()
         if truth_log is not None:
@@ -415,18 +418,9 @@ class LockstepServer:
         return summary
 
     def _poll_control(self) -> None:
-        """The control port: whoever flies the mission says when its t = 0 is (an autopilot
-        boots and takes off first), and gets a COMMAND_ACK."""
-        for msg in self.control.recv(0.0):
-            if msg.get_type() != "COMMAND_LONG" or msg.command != MAV_CMD_MISSION_EPOCH:
-                continue
-            epoch = msg.param1 * 1e-3
-            ok = math.isfinite(epoch) and epoch >= 0.0
-            if ok:
-                self.engine.set_epoch(epoch)
-                self.log(f"sim-bridge: mission t = 0 at simulated {epoch:.3f} s")
-            self.control.send(px4_api.mavlink.MAVLink_command_ack_message(
-                msg.command, 0 if ok else 2, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))  # fmt: skip
+        """The control port (sim_bridge.control): the mission's t = 0 from whoever flies it,
+        and the clock of a client to pace the lockstep to."""
+        self.control.poll()
 
     def _free_run(self, n_ticks: int):
         """PX4's start-up: it answers nothing until its clock (driven by our HIL_SENSOR
@@ -475,6 +469,8 @@ class LockstepServer:
                     ahead = self._t0 + eng.t / self.max_speed - time.perf_counter()
                     if ahead > 0.0:
                         time.sleep(ahead)
+                if self.control is not None and self.speed is None:  # … nor ahead of a paced client
+                    self.control.hold(eng.t)
                 msg = self._await_controls()
                 if k == 0:
                     self._t0 = time.perf_counter() - eng.interval_us * 1e-6 / (self.speed or 1.0)

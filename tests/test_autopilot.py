@@ -175,8 +175,13 @@ def test_offboard_planner_bounds_the_force_by_the_estimated_lift_and_records_eac
     for k in range(3):
         a = fed.step(0.02 * k, s, rho, [0.01] * 4)
         b = nominal.step(0.02 * k, s, rho, [0.01] * 4)
-    assert fed.f_total_max == pytest.approx(0.8 * 4.0 * 3.6) and nominal.f_total_max == pytest.approx(0.8 * 4.0 * 4)
+    # the balanced lift (zero torque) the motors have left, as direct mode bounds it: the weak motor sets it
+    assert fed.f_total_max == pytest.approx(4 * 0.6 * 4.0) and nominal.f_total_max == pytest.approx(4 * 4.0)
     assert len(fed.rec.t) == 3 and fed.rec.rho_hat[-1] == rho and fed.rec.f_total_max[-1] == fed.f_total_max
+    # … and it bounds the braking and the speeds the reference may ask, not only the force
+    g, g0 = fed.ref.gains, nominal.ref.gains
+    assert g.approach_brake_mps2 < g0.approach_brake_mps2 and g.v_xy_max_mps < g0.v_xy_max_mps
+    assert g.v_down_max_mps < g0.v_down_max_mps and fed.margin.lateral_ratio < 1.0 == nominal.margin.lateral_ratio
     # from a hover at 2.5 m the reference climbs to the target height: up is negative z in NED
     assert a[1][2] < 0.0 and b[1][2] < 0.0
 
@@ -222,3 +227,30 @@ def test_sih_scores_the_estimate_against_virtual_obstacles_and_flies_no_faults()
     checks = {name: ok for name, ok, _ in evaluate_autopilot(m, ms)}
     assert checks["no collision (estimate)"] is False
     assert checks["one fault report per faulted motor, none otherwise"] is True  # none flown, none reported
+
+
+def test_lift_margin_scales_the_limits_by_what_the_motors_have_left() -> None:
+    from companion.lift_margin import margin_limits
+
+    ms = load_mission(MISSIONS / "paper-px4.toml")
+    P, C = ms.vehicle, ms.controller
+    nominal = margin_limits(P, C.limits, C.apf, 16.0, 16.0)
+    assert nominal.lateral_ratio == 1.0 and nominal.vertical_ratio == 1.0
+    assert nominal.gains == C.apf and nominal.limits.tilt_max_deg == C.apf.reference_tilt_max_deg
+    w, f = P.m * P.g, 0.8 * 9.6  # motor 3 at 0.6: balanced lift 9.6 N, the planner's share of it
+    weak = margin_limits(P, C.limits, C.apf, 9.6, 16.0)
+    lat = math.sqrt(f * f - w * w) / math.sqrt(12.8**2 - w * w)
+    assert weak.lateral_ratio == pytest.approx(lat)
+    assert weak.gains.approach_brake_mps2 == pytest.approx(C.apf.approach_brake_mps2 * lat)
+    assert weak.gains.v_xy_max_mps == pytest.approx(C.apf.v_xy_max_mps * math.sqrt(lat))  # same stopping distance
+    assert weak.vertical_ratio == pytest.approx((f - w) / (12.8 - w))
+    # no lift left beyond the weight: no tilt, no lateral braking, no descent speed left to ask for
+    gone = margin_limits(P, C.limits, C.apf, w / 0.8, 16.0)
+    assert gone.limits.tilt_max_deg == pytest.approx(0.0, abs=1e-6) and gone.lateral_ratio == pytest.approx(0.0)
+    assert gone.gains.v_down_max_mps == pytest.approx(0.0)
+    # unlimited speeds stay unlimited (no inf · 0), and unbounded motors change nothing
+    from dataclasses import replace
+
+    free = margin_limits(P, C.limits, replace(C.apf, v_xy_max_mps=math.inf), w / 0.8, 16.0)
+    assert free.gains.v_xy_max_mps == math.inf
+    assert margin_limits(replace(P, f_max=math.inf), C.limits, C.apf, math.inf, math.inf).lateral_ratio == 1.0

@@ -23,10 +23,13 @@ from dataclasses import dataclass, field
 
 from companion import frames
 from companion.adapter import TelemetryAdapter
+from companion.allocation import Allocator
+from companion.lift_margin import margin_limits
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
 from companion.reference import ReferenceGenerator
 from companion.tlog import TlogWriter
+from companion.vehicle import effectiveness_matrix
 from companion.wire import decode_state
 
 PX4_MAIN_OFFBOARD = 6
@@ -93,18 +96,27 @@ class FlightRecord:
 
 
 class OffboardPlanner:
-    """The APF reference of an autopilot-flown mission, one step per new state (pure): the
-    force bound from the live ρ̂ (the lift the motors have left) or the nominal motors, the
-    reference propagated over the vehicle-time step, and the step recorded. Both OFFBOARD
-    clients (pymavlink here, MAVSDK in mavsdk_flight) fly through it."""
+    """The APF reference of an autopilot-flown mission, one step per new state (pure): its
+    limits from the live ρ̂ (companion.lift_margin: the balanced lift the motors have left
+    bounds the force, the tilt, the braking and the speeds) or from the nominal motors, the
+    reference propagated over the vehicle-time step, and the step recorded. Every OFFBOARD
+    and GUIDED client flies through it."""
 
     def __init__(self, mission: Mission, rec: FlightRecord, uses_estimate: bool = True) -> None:
         P, C = mission.vehicle, mission.controller
         self.ms, self.rec, self.uses_estimate = mission, rec, uses_estimate
         self.ref = ReferenceGenerator(P.m, P.K, P.g, mission.obstacles, C.apf, C.repulsion_form, C.limits, C.leash_m)
-        self.frac = C.limits.thrust_frac
-        self.f_total_max = self.frac * len(P.rotors) * P.f_max
+        self.alloc = Allocator(effectiveness_matrix(P), P.f_max)
+        self.lift_nominal = self.alloc.max_lift([1.0] * len(P.rotors))
+        self.f_total_max = self.lift_nominal  # L(ρ̂): the reference may use thrust_frac of it
+        self.margin = margin_limits(P, C.limits, C.apf, self.lift_nominal, self.lift_nominal)
         self.t_last: float | None = None
+
+    def _limits(self, rho: list[float]) -> None:
+        P, C = self.ms.vehicle, self.ms.controller
+        self.f_total_max = self.alloc.max_lift([min(max(r, 1e-3), 1.0) for r in rho])
+        self.margin = margin_limits(P, C.limits, C.apf, self.f_total_max, self.lift_nominal)
+        self.ref.limits, self.ref.gains = self.margin.limits, self.margin.gains
 
     def step(self, t: float, s, rho: list[float] | None = None,
              sd: list[float] | None = None) -> tuple[tuple[float, ...], tuple[float, ...]]:  # fmt: skip
@@ -116,7 +128,7 @@ class OffboardPlanner:
         r = self.rec
         if rho is not None:
             if self.uses_estimate:
-                self.f_total_max = self.frac * self.ms.vehicle.f_max * sum(rho)
+                self._limits(rho)
             r.rho_hat.append(rho)
             r.rho_sd.append(sd or [])
         self.ref.force_update(s.p, s.v, tgt.p, tgt.v, tgt.a, self.f_total_max)
@@ -195,6 +207,8 @@ class Px4Offboard:
         self._watch: str | None = None  # the mode the flight must stay in (None: not checked)
         self.on_start: Callable[[float], None] | None = None  # called with the vehicle time of t = 0
         self.on_message: Callable[[object], None] | None = None  # every message from the autopilot
+        # after each read, the vehicle time processed: a lockstep simulator paces itself to it (sim_bridge.control)
+        self.on_clock: Callable[[float], None] | None = None
         # the live effectiveness estimate (companion.estimation.live): fed every message, published
         # at 10 Hz of vehicle time; with planner_uses_estimate its ρ̂ bounds the planner's force
         self.estimator = None
@@ -203,6 +217,11 @@ class Px4Offboard:
 
     # -- link ------------------------------------------------------------------------
     def _pump(self, timeout_s: float) -> None:
+        self._read(timeout_s)
+        if self.on_clock is not None:
+            self.on_clock(self.clock.s)
+
+    def _read(self, timeout_s: float) -> None:
         for msg in self.ep.recv(timeout_s):
             self.clock.see(msg)
             kind = msg.get_type()

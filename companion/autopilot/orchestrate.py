@@ -22,10 +22,11 @@ import numpy as np
 
 from companion.autopilot import px4 as px4_sitl
 from companion.autopilot.flight import FlightError, FlightRecord, Px4Offboard
-from companion.link import UdpEndpoint, mavlink
+from companion.link import mavlink
 from companion.mission.model import Mission
 from companion.mission.udp_runner import stop
 from companion.wire import full_scale_thrust
+from sim_bridge.control import ControlClient
 
 # PX4's MPC_THR_HOVER range: a vehicle whose hover command falls outside it cannot be flown by PX4's
 # position controller (its thrust model is clipped there)
@@ -34,7 +35,7 @@ BOOT_MARGIN_S = 300.0  # simulated seconds sim-bridge runs beyond the mission (b
 # the live estimate's telemetry rate (vehicle Hz): the companion is outside the lockstep, so it must keep up
 ESTIMATOR_RATE_HZ = 100.0
 # lockstep's ceiling with PX4: at 5.8× real time on 2 cores the companion fell 0.45 s behind PX4 and collided
-LOCKSTEP_MAX_SPEED = 4.5
+LOCKSTEP_MAX_SPEED: float | None = float(os.environ.get("APF_PX4_MAX_SPEED", "0")) or None
 
 
 class CannotFly(Exception):
@@ -87,26 +88,34 @@ def _free_udp_port() -> int:
 
 
 class Epoch:
-    """Tells sim-bridge's control port when mission t = 0 is, and waits for its ACK."""
+    """sim-bridge's control port from the flight's side (sim_bridge.control): mission t = 0,
+    acknowledged; and the vehicle time the companion has processed, which the lockstep
+    paces itself to while `pace` is on (the companion is outside the lockstep)."""
 
     def __init__(self, port: int) -> None:
-        self.ep = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, bind=("127.0.0.1", 0),
-                              peer=("127.0.0.1", port))  # fmt: skip
+        self.client = ControlClient(port)
+
+    @property
+    def pace(self) -> bool:
+        return self.client.gate
+
+    @pace.setter
+    def pace(self, on: bool) -> None:
+        self.client.gate = on
 
     def __call__(self, t0_s: float) -> None:
-        cmd = mavlink.MAVLink_command_long_message(1, 200, 31010, 0, round(t0_s * 1000.0), 0, 0, 0, 0, 0, 0)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:
-            self.ep.send(cmd)
-            for msg in self.ep.recv(0.3):
-                if msg.get_type() == "COMMAND_ACK" and msg.command == 31010:
-                    if msg.result != 0:
-                        raise FlightError(f"sim-bridge refused the mission start at {t0_s:.3f} s")
-                    return
-        raise FlightError("sim-bridge did not acknowledge the mission start within 5 s")
+        try:
+            ok = self.client.epoch(t0_s)
+        except TimeoutError:
+            raise FlightError("sim-bridge did not acknowledge the mission start within 5 s") from None
+        if not ok:
+            raise FlightError(f"sim-bridge refused the mission start at {t0_s:.3f} s")
+
+    def clock(self, vehicle_s: float) -> None:
+        self.client.clock(vehicle_s)
 
     def close(self) -> None:
-        self.ep.close()
+        self.client.close()
 
 
 class Px4Session:
@@ -132,7 +141,7 @@ class Px4Session:
             self.sb_cmd += ["--seed", str(opt.seed)]
         if opt.speed is not None:
             self.sb_cmd += ["--speed", f"{opt.speed:g}"]
-        else:  # lockstep, capped: the companion is outside it and must keep up (it lagged 0.45 s at 5.8×)
+        elif LOCKSTEP_MAX_SPEED is not None:  # lockstep, capped
             self.sb_cmd += ["--max-speed", f"{LOCKSTEP_MAX_SPEED:g}"]
         self.params = {**px4_sitl.COMPANION_PARAMS, **px4_sitl.vehicle_params(ms.vehicle),
                        "MIS_TAKEOFF_ALT": opt.takeoff_alt_m}  # fmt: skip
@@ -159,6 +168,7 @@ class Px4Session:
                               log=(lambda s: None) if opt.quiet else self.log,
                               takeoff_alt_m=opt.takeoff_alt_m)  # fmt: skip
             self.flight.on_start = self.epoch
+            self.flight.on_clock = self.epoch.clock
             if opt.estimate:
                 from companion.estimation.live import LiveEstimator
 
@@ -224,6 +234,7 @@ def fly_px4(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) ->
         fl.connect(wall_timeout_s=60.0)
         fl.ready()
         fl.arm_and_take_off()
+        ses.epoch.pace = True  # from here the companion flies: the lockstep waits for it
         fl.enter_offboard()
         wall_mission, v_mission = time.monotonic(), fl.clock.s
 
@@ -234,6 +245,7 @@ def fly_px4(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) ->
 
         fl.fly(ms.duration_s, progress)
         mission_wall, mission_vehicle = time.monotonic() - wall_mission, fl.clock.s - v_mission
+        ses.epoch.pace = False
         fl.land()
     m = truth_metrics(ms, ses.truth_path, fl.rec)
     m.update(ses.report())
@@ -270,7 +282,8 @@ def truth_metrics(ms: Mission, truth_path: Path, rec: FlightRecord) -> dict:
     collisions = [(c["t"] - epoch, c["obstacle"]) for c in meta["collisions"]]
     m = path_metrics(ms, z["t"] - epoch, z["x"][:, 0:3], collisions, rec)
     m.update({"mission_epoch_s": round(epoch, 4), "sim_time_s": round(float(z["t"][-1]), 3) if len(z["t"]) else 0.0,
-              "truth_intervals": int(len(z["t"]))})  # fmt: skip
+              "truth_intervals": int(len(z["t"])),
+              "lockstep_waits_for_companion": meta.get("client_gate")})  # fmt: skip
     return m
 
 

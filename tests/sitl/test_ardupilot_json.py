@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+from conftest import free_port  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from companion.autopilot.ardupilot_vehicle import vehicle_params, write_parm  # noqa: E402
@@ -111,15 +112,19 @@ def _stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
             proc.wait()
 
 
-def test_arducopter_takes_off_holds_and_lands_on_the_json_backend(tmp_path: Path) -> None:
+def test_arducopter_takes_off_holds_through_a_motor_fault_and_lands_on_the_json_backend(tmp_path: Path) -> None:
     ms = load_mission(MISSION)
     parm = tmp_path / "vehicle.parm"
     write_parm(vehicle_params(ms.vehicle), parm)
     truth = tmp_path / "truth.npz"
     sb_out = (tmp_path / "sim-bridge.out").open("w")
+    ctl_port = free_port()
     sb = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "serve", str(MISSION), "--ardupilot-json",
                            "--instance", str(INSTANCE), "--duration", "600", "--peer-timeout", "60",
-                           "--truth-log", str(truth)], stdout=sb_out, stderr=subprocess.STDOUT, cwd=ROOT)  # fmt: skip
+                           "--control", f"udp:127.0.0.1:{ctl_port}", "--truth-log", str(truth)],
+                          stdout=sb_out, stderr=subprocess.STDOUT, cwd=ROOT)  # fmt: skip
+    ctl = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ctl_port}", source_system=246)
+    (fault,) = ms.faults.windows  # paper-ardupilot: ρ3 = 0.6 from mission t = 15 s
     copter = Copter(MAVLINK_PORT)
     ap_out = (tmp_path / "arducopter.out").open("w")
     wall0 = time.monotonic()
@@ -148,6 +153,12 @@ def test_arducopter_takes_off_holds_and_lands_on_the_json_backend(tmp_path: Path
         copter.wait(lambda: abs(copter.rel_alt_m - TAKEOFF_M) < 0.1, 30.0, f"climb to {TAKEOFF_M} m")
         t_settle = copter.boot_ms / 1e3 + 3.0  # the climb closes in first
         copter.wait(lambda: copter.boot_ms / 1e3 >= t_settle + 10.0, 15.0, "the hold")
+        # the fault: mission t = 0 placed on sim-bridge's control port so that it starts 1 s from now
+        fault_at = copter.boot_ms / 1e3 + 1.0
+        ctl.mav.command_long_send(1, 200, 31010, 0, (fault_at - fault.start_s) * 1e3, 0, 0, 0, 0, 0, 0)
+        ack = ctl.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+        assert ack is not None and ack.result == 0, f"sim-bridge's control port: {ack}"
+        copter.wait(lambda: copter.boot_ms / 1e3 >= fault_at + 12.0, 20.0, "the hold under the fault")
         t_hold_end = copter.boot_ms / 1e3
         copter.m.set_mode(LAND)
         copter.wait(lambda: not copter.armed, 60.0, "landing and disarming")
@@ -167,13 +178,25 @@ def test_arducopter_takes_off_holds_and_lands_on_the_json_backend(tmp_path: Path
     t, h = z["t"], z["x"][:, 2]
     hold = (t >= t_settle) & (t <= t_settle + 10.0)
     err = np.abs(h[hold] - TAKEOFF_M)
+    faulted = np.where(z["rho"][:, 2] < 1.0)[0]
+    assert len(faulted), "the fault never started"
+    t_fault = t[faulted[0]]
+    assert np.all(z["rho"][faulted[0] :, 2] == fault.rho[2]) and np.all(z["rho"][:, [0, 1, 3]] == 1.0)
+    onset = (t >= t_fault) & (t < t_fault + 2.0)
+    held = (t >= t_fault + 2.0) & (t <= t_fault + 11.0)
+    err_onset, err_f = np.abs(h[onset] - TAKEOFF_M), np.abs(h[held] - TAKEOFF_M)
+    # ArduCopter's loops made up for the weak rotor on its own channel: motor 3's command (f_act is before ρ)
+    # rose to about 1/0.6 of the others'
+    f3_share = z["f_act"][held, 2].mean() / z["f_act"][held].mean()
     rtf = meta["sim_time_s"] / meta["wall_time_s"]
     # ArduCopter's clock against sim-bridge's: the first time each says the vehicle is above 1 m
     t_ap_up = next(ta for ta, a in copter.alt_log if a > 1.0)
     offset = t_ap_up - t[np.argmax(h > 1.0)]
     print(f"\nArduCopter on JSON: pre-arm passed at {prearm_s:.1f} s simulated, armed at {arm_s:.1f} s "
           f"({arm_wall:.1f} s wall from start), hold |h − {TAKEOFF_M}| max {err.max():.3f} m "
-          f"mean {err.mean():.3f} m over {t_settle:.1f}..{t_settle + 10:.1f} s, disarmed at {t_disarmed:.1f} s "
+          f"mean {err.mean():.3f} m over {t_settle:.1f}..{t_settle + 10:.1f} s; ρ3 = {fault.rho[2]:g} from "
+          f"{t_fault:.2f} s: max {err_onset.max():.3f} m in the first 2 s, then max {err_f.max():.3f} m mean "
+          f"{err_f.mean():.3f} m for 9 s, motor 3 thrust {f3_share:.2f}× the mean, disarmed at {t_disarmed:.1f} s "
           f"({wall_flight:.1f} s wall), lockstep ×{rtf:.2f} ({meta['sim_time_s']:.1f} s in "
           f"{meta['wall_time_s']:.1f} s), ArduCopter's clock − sim-bridge's {offset * 1e3:+.0f} ms, "
           f"ArduCopter stopped in {ap_stop_wall:.1f} s, CPU s: sim-bridge {cpu_sb:.1f}, ArduCopter {cpu_ap:.1f}, "
@@ -182,6 +205,9 @@ def test_arducopter_takes_off_holds_and_lands_on_the_json_backend(tmp_path: Path
     assert hold.sum() > 9000, "the truth log does not cover the hold"
     assert t_hold_end - t_settle >= 10.0
     assert err.max() < 0.3, f"height in the hold {h[hold].min():.3f}..{h[hold].max():.3f} m"
+    assert abs(t_fault - fault_at) < 0.2, f"fault at {t_fault:.3f} s, asked for {fault_at:.3f} s"
+    assert err_f.max() < 0.3, f"height under the fault {h[held].min():.3f}..{h[held].max():.3f} m"
+    assert f3_share > 1.2, f"motor 3 commanded {f3_share:.2f}× the mean under ρ3 = {fault.rho[2]:g}"
     down = (t > t_hold_end) & (t <= t_disarmed)
     assert h[down].min() < 0.05, "not on the ground when it disarmed"
     assert not meta["collisions"]

@@ -147,8 +147,10 @@ def absolute_for_flight(est: PassiveEstimate, state: StateSeries, fl: Flight, wi
             vals.append(est.rho[k])
             n_samp += len(ix)
     if not vals:
-        out.why_empty = (f"too few state samples per {window_s:g} s window: about {per_win:.0f} "
-                         f"(the wrench balance needs ≥ {min_per_window} with motors above 10 % of hover)")  # fmt: skip
+        few = per_win < min_per_window
+        out.why_empty = (f"{'too few state samples per' if few else 'no solvable'} {window_s:g} s window: about "
+                         f"{per_win:.0f} state samples per window (the wrench balance needs ≥ {min_per_window} with "
+                         "every motor above 10 % of hover)")  # fmt: skip
         return out
     arr = np.array(vals)
     out.rho, out.sd = _summarise(arr)

@@ -58,6 +58,7 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
     rcou: list[tuple] = []
     events: list[tuple[int, str]] = []
     frame = None
+    warn: list[str] = []
     n_read = 0
     ekf_name = None
     while True:
@@ -111,11 +112,22 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
             events.append((us, f"mode {mavutil.mode_mapping_acm.get(num, num)}"))
         elif kind == "MSG":
             events.append((us, str(m.Message)))
+    if rcou and not any(text in ("armed", "disarmed") for _, text in events):
+        # ArduCopter logs from arming by default (LOG_DISARMED 0), so the arming itself may be missing:
+        # armed where any motor output is above the disarmed PWM
+        on = [max(v) > 1050 for _, v in rcou]
+        prev = False
+        for (us, _), a in zip(rcou, on):
+            if a != prev:
+                events.append((us, "armed" if a else "disarmed"))
+                prev = a
+        if any(on):
+            warn.append("no arming recorded in the log: armed spans taken from RCOU (any output above 1050 µs)")
     if not counts:
         raise LogError(f"{path}: no DataFlash records (not an ArduPilot .bin log?)")
     veh = VehicleInfo(1, 1, 2 if frame in (None, 1) else None, 3, "quadrotor" if frame in (None, 1) else
                       f"FRAME_CLASS {frame}", "ArduPilot")  # fmt: skip
-    log = FlightLog(str(path), "dataflash", veh, None, None, counts=dict(sorted(counts.items())))
+    log = FlightLog(str(path), "dataflash", veh, None, None, counts=dict(sorted(counts.items())), warnings=warn)
     t0 = min(x[0] for x in (ekf[:1] + att[:1] + rcou[:1] + imu[:1])) if (ekf or att or rcou or imu) else 0
 
     def ts(us):
@@ -154,7 +166,7 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
     if ends:
         a, b = float(min(e[0] for e in ends)), float(max(e[1] for e in ends))
         log.boots = [Boot(1, a, b, a + t0 * 1e-6, b + t0 * 1e-6, 0 if log.state is None else len(log.state))]
-        log.flights = flights_from_events(log.events, log.boots, True)
+        log.flights = flights_from_events(log.events, log.boots, True, disarm_first_means_armed=True)
     if progress is not None:
         progress(1.0)
     return log

@@ -92,7 +92,8 @@ class Flight:
         return self.t_end - self.t_start
 
 
-def flights_from_events(events: list[tuple[float, str]], boots: list[Boot], any_heartbeat: bool) -> list[Flight]:
+def flights_from_events(events: list[tuple[float, str]], boots: list[Boot], any_heartbeat: bool,
+                        disarm_first_means_armed: bool = False) -> list[Flight]:  # fmt: skip
     """Armed spans per boot from the "armed"/"disarmed" events; a log without arming
     information at all (a simulator API session) is one flight per boot."""
     out: list[Flight] = []
@@ -101,8 +102,8 @@ def flights_from_events(events: list[tuple[float, str]], boots: list[Boot], any_
         if not inside and not any_heartbeat:
             out.append(Flight(len(out) + 1, b.index, b.t_start, b.t_end, armed_recorded=False))
             continue
-        # a log that starts armed (DataFlash logs from arming, an in-air restart) says so by disarming first
-        start = b.t_start if inside and inside[0][1] == "disarmed" else None
+        # a log that records changes only (DataFlash, from arming) and starts armed says so by disarming first
+        start = b.t_start if disarm_first_means_armed and inside and inside[0][1] == "disarmed" else None
         for t, text in inside:
             if text == "armed" and start is None:
                 start = t

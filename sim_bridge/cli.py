@@ -34,6 +34,14 @@ def cmd_describe(a: argparse.Namespace) -> int:
     print("  effectiveness L (rows lift, roll, pitch, yaw; columns motors 1..4):")
     for name, row in zip(("lift", "roll", "pitch", "yaw"), effectiveness_matrix(v)):
         print(f"    {name:5s} " + " ".join(f"{x:+9.5f}" for x in row))
+    from sim_bridge.ardupilot_json import motor_channels
+
+    try:
+        ch = motor_channels(v)
+        chans = " ".join(str(c + 1) for c in ch)
+        print(f"  ArduCopter quad X (--ardupilot-json): motors 1..4 on output channels {chans}")
+    except ValueError as e:
+        print(f"  ArduCopter quad X (--ardupilot-json): cannot map: {e}")
     for i, o in enumerate(ms.obstacles, 1):
         print(f"  obstacle {i}: centre ({o.x:g}, {o.y:g}) height {o.z_o:g} m, r_p {o.r_p:g} m, r_c {o.r_c:g} m")
     for w in ms.faults.windows:
@@ -113,7 +121,8 @@ def _serve_ardupilot_json(a: argparse.Namespace, ms) -> int:
         return 2
     try:
         srv = ArduPilotJsonServer(ms, a.instance, host=a.host, speed=a.speed, control=a.control,
-                                  peer_timeout_s=a.peer_timeout, log=lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
+                                  peer_timeout_s=a.peer_timeout,
+                                  log=lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
     except ValueError as e:  # a vehicle the quad-X motor map cannot place
         print(f"sim-bridge: error: {ms.source}: {e}", file=sys.stderr)
         return 2

@@ -336,3 +336,27 @@ def test_cli_usage_errors_are_one_line(tmp_path: Path) -> None:
                        timeout=60)  # fmt: skip
     assert r.returncode == 2 and "no ArduPilot servo packet within 0.3 s" in r.stderr and "Traceback" not in r.stderr
     assert time.monotonic() - t0 < 30
+
+
+def test_speed_holds_the_answers_to_the_wall_clock(tmp_path: Path) -> None:
+    ms = replace(load_mission(MISSION), duration_s=0.3)
+    srv = ArduPilotJsonServer(ms, port=0, speed=1.5)
+    out: dict = {}
+    th = threading.Thread(target=lambda: out.update(srv.run(None)), daemon=True)
+    th.start()
+    ap = Sender(srv.port)
+    t0 = time.perf_counter()
+    for k in range(300):  # as fast as the answers come
+        ap.frame(k)
+    wall = time.perf_counter() - t0
+    th.join(10)
+    assert out["completed"] and out["sim_time_s"] == pytest.approx(0.3)
+    assert wall >= 0.3 / 1.5 - 0.005  # never ahead of 1.5 × the wall clock (behind it on a loaded machine)
+    assert out["mode"] == "lockstep at most ×1.5"
+
+
+def test_describe_names_the_arducopter_channels(capsys) -> None:
+    from sim_bridge.cli import main
+
+    assert main(["describe", str(MISSION)]) == 0
+    assert "motors 1..4 on output channels 1 2 3 4" in capsys.readouterr().out

@@ -21,8 +21,13 @@ $(STAMP): pyproject.toml
 build: $(STAMP)
 	@APF_PURE=1 $(BIN)/python -c 'import sys, companion.fastpath as f; sys.exit(f.main(sys.argv[1:]))' build --if-stale --quiet || echo "fast path not built: running interpreted"
 
+# ends with what the FTC and the height factor each buy: the realistic paper mission flown
+# by every variant, one line each (improved passes; no-ftc crashes, traditional and
+# literal-height stay behind the trap: the criteria each fails, on the truth)
 demo: $(STAMP) build
 	$(BIN)/companion mission run configs/missions/paper.toml --out $(OUT)/paper --plots $(OUT)/paper/plots
+	$(BIN)/companion mission compare configs/missions/paper-realistic.toml --in-process --quiet --summary \
+		--json $(OUT)/paper-realistic-compare.json
 
 compare: $(STAMP)
 	$(BIN)/companion mission compare configs/missions/paper.toml

@@ -579,7 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.add_argument("--quiet", action="store_true", help="no progress output")
     cmp_.add_argument("--in-process", action="store_true", help="fly in this process instead of over MAVLink")
     cmp_.add_argument("--summary", action="store_true",
-                      help="only the verdict lines: one per variant, the criteria it failed with their values")  # fmt: skip
+                      help="only the verdicts: a line per variant, the criteria it failed and their values")
     cmp_.set_defaults(func=cmd_mission_compare)
 
     val = msub.add_parser(

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from companion.mission.runner import RunResult
+from sim_bridge.dynamics import SOFT_TOUCHDOWN_MPS
 
 CONVERGE_TOL = 0.05  # ρ̂ within this of ρ counts as converged
 
@@ -167,10 +168,22 @@ def evaluate(m: dict[str, Any], r: RunResult) -> list[tuple[str, bool, str]]:
     if c.min_clearance_m is not None:
         v = m["min_clearance_m"]
         add(f"min clearance > {c.min_clearance_m:g} m", v is not None and v > c.min_clearance_m, f"{v}")
+    if c.min_surface_clearance_m is not None:
+        v = m["min_surface_clearance_m"]
+        add(f"min surface clearance ≥ {c.min_surface_clearance_m:g} m", v is not None and
+            v >= c.min_surface_clearance_m, f"{v}")  # fmt: skip
+    if c.no_crash:
+        hard = [g for g in m["ground_impacts"] if g["speed_mps"] > SOFT_TOUCHDOWN_MPS]
+        worst = max((g["speed_mps"] for g in m["ground_impacts"]), default=0.0)
+        add(f"no touchdown over {SOFT_TOUCHDOWN_MPS:g} m/s", not hard,
+            f"{len(hard)} hard, fastest {worst:.3g} m/s" + (f" at {hard[0]['t_s']:g} s" if hard else ""))
     if c.first_trap_time_s is not None:
         v = m["first_trap_time_s"]
         lo, hi = c.first_trap_time_s
         add(f"first trap in [{lo:g}, {hi:g}] s", v is not None and lo <= v <= hi, f"{v}")
+    if c.trap_escaped:
+        ok = m["first_trap_time_s"] is not None and m["rejoin_time_s"] is not None
+        add("trap detected and escaped", ok, f"trap at {m['first_trap_time_s']} s, rejoined at {m['rejoin_time_s']} s")
     if c.peak_height_m is not None:
         v = m["peak_height_m"]
         lo, hi = c.peak_height_m
@@ -195,4 +208,12 @@ def evaluate(m: dict[str, Any], r: RunResult) -> list[tuple[str, bool, str]]:
                 w["max_z4"] is not None and w["max_z4"] <= c.fault_window_max_z4,
                 f"{w['max_z4']:.3g}",
             )
+    for lim in c.fault_window_limits:
+        w = m["fault_windows"][lim.window - 1]
+        tag = f"[{w['start_s']:g}, {w['end_s']:g}] s"
+        for key, bound, label in ((w["max_z3_m"], lim.max_z3_m, "|z3|"), (w["max_z4"], lim.max_z4, "|z4|")):
+            if bound is not None:
+                unit = " m" if label == "|z3|" else ""
+                add(f"max {label} ≤ {bound:g}{unit} in {tag}", key is not None and key <= bound,
+                    "—" if key is None else f"{key:.3g}")  # fmt: skip
     return out

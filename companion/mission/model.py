@@ -25,6 +25,17 @@ class HeightLimit:
 
 
 @dataclass(frozen=True)
+class WindowLimit:
+    """Criterion: in fault window `window` (1-based, the mission's [[faults]] order) max |z3|
+    ≤ max_z3_m and max |z4| ≤ max_z4 (None: that one unchecked). One row per window, so a
+    window the FTC cannot do better in is not held to another window's bound."""
+
+    window: int
+    max_z3_m: float | None = None
+    max_z4: float | None = None
+
+
+@dataclass(frozen=True)
 class Criteria:
     """What a run must show to pass; None switches a check off."""
 
@@ -36,6 +47,8 @@ class Criteria:
     height_limits: tuple[HeightLimit, ...] = ()
     fault_window_max_z3_m: float | None = None
     fault_window_max_z4: float | None = None
+    fault_window_limits: tuple[WindowLimit, ...] = ()  # per-window bounds, beside the common ones
+    no_crash: bool = False  # no touchdown harder than the landing gear takes (on the truth)
     min_surface_clearance_m: float | None = None  # clearance beyond r_c, on the truth
     trap_escaped: bool = False  # a trap must be detected and the target rejoined after it
     fault_estimate_tol: float | None = None  # autopilot flights: |ρ̂ − ρ| within this …

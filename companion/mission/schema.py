@@ -19,7 +19,7 @@ from companion.apf import APFGains, Obstacle
 from companion.controller import RHO_SOURCES, ControllerConfig
 from companion.estimation.wrench import WrenchGains
 from companion.ftc import FTCGains
-from companion.mission.model import Criteria, HeightLimit, Mission, Sensors
+from companion.mission.model import Criteria, HeightLimit, Mission, Sensors, WindowLimit
 from companion.position import PositionGains
 from companion.reference import FeasibleForce
 from companion.target import Segment, TargetPath
@@ -260,6 +260,8 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "height_limits": vec(None, lambda r: r),
         "fault_window_max_z3_m": num(0.0, lo_open=True),
         "fault_window_max_z4": num(0.0, lo_open=True),
+        "fault_window_limits": vec(None, lambda r: r),  # checked as rows below
+        "no_crash": boolean,
         "min_surface_clearance_m": num(),
         "trap_escaped": boolean,
         "fault_estimate_tol": num(0.0, lo_open=True),
@@ -289,6 +291,11 @@ ROWS: dict[str, dict[str, Check]] = {
     "vehicle.rotors": {"x_frd": num(), "y_frd": num(), "spin": string(("ccw", "cw"))},
     "target.segments": {"until_s": num(0.0, lo_open=True, allow_inf=True), "velocity": vec(2, num())},
     "criteria.height_limits": {"obstacle": integer(1), "max_m": num(0.0, lo_open=True)},
+    "criteria.fault_window_limits": {
+        "window": integer(1),
+        "max_z3_m": num(0.0, lo_open=True),
+        "max_z4": num(0.0, lo_open=True),
+    },
 }
 
 REQUIRED_ROW_KEYS = {
@@ -298,6 +305,7 @@ REQUIRED_ROW_KEYS = {
     "vehicle.rotors": ("x_frd", "y_frd", "spin"),
     "target.segments": ("velocity",),
     "criteria.height_limits": ("obstacle", "max_m"),
+    "criteria.fault_window_limits": ("window",),
 }
 
 
@@ -559,6 +567,17 @@ def load_mission(path: str | Path) -> Mission:
         if r["obstacle"] > n_obs:
             raise err(f"criteria.height_limits[{i}].obstacle", f"no obstacle {r['obstacle']} (mission has {n_obs})")
         hl.append(HeightLimit(r["obstacle"], r["max_m"]))
+    n_win = len(faults)
+    wl = []
+    for i, r in enumerate(cr.get("fault_window_limits", [])):
+        key = f"criteria.fault_window_limits[{i}]"
+        if r["window"] > n_win:
+            raise err(f"{key}.window", f"no fault window {r['window']} (mission has {n_win})")
+        if "max_z3_m" not in r and "max_z4" not in r:
+            raise err(key, "needs max_z3_m, max_z4 or both")
+        if any(w.window == r["window"] for w in wl):
+            raise err(f"{key}.window", f"fault window {r['window']} already has a row")
+        wl.append(WindowLimit(r["window"], r.get("max_z3_m"), r.get("max_z4")))
     for key in ("first_trap_time_s", "peak_height_m"):
         if key in cr and cr[key][0] > cr[key][1]:
             raise err(f"criteria.{key}", f"range must be [low, high], got {list(cr[key])}")
@@ -571,6 +590,8 @@ def load_mission(path: str | Path) -> Mission:
         height_limits=tuple(hl),
         fault_window_max_z3_m=cr.get("fault_window_max_z3_m"),
         fault_window_max_z4=cr.get("fault_window_max_z4"),
+        fault_window_limits=tuple(wl),
+        no_crash=cr.get("no_crash", False),
         min_surface_clearance_m=cr.get("min_surface_clearance_m"),
         trap_escaped=cr.get("trap_escaped", False),
         fault_estimate_tol=cr.get("fault_estimate_tol"),

@@ -704,9 +704,43 @@ def cmd_offboard_ardupilot(a: argparse.Namespace, ms: Mission) -> int:
     return EXIT_OK if passed else EXIT_FAILED
 
 
+def cmd_offboard_px4(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:
+    """PX4 in OFFBOARD on the vehicle's clock (companion.autopilot.px4_by_hand), scored on its
+    estimate. Exit 0 only when flown and every criterion it can judge passed."""
+    from companion.autopilot.flight import FlightError
+    from companion.autopilot.orchestrate import evaluate_autopilot
+    from companion.autopilot.px4_by_hand import fly_px4_by_hand
+
+    if a.duration is not None:
+        ms = replace(ms, duration_s=a.duration)
+    tlog = a.tlog or _default_tlog(ms, "offboard-px4")
+    try:
+        m, _ = fly_px4_by_hand(ms, a.connect, tlog, log=lambda s: print(s, file=sys.stderr, flush=True),
+                               signing_key=key)  # fmt: skip
+    except OSError as e:
+        print(f"companion: error: udp {a.connect[0]}:{a.connect[1]}: {e.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+    except FlightError as e:
+        print(f"companion: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"companion: stopped by a signal; recorded {tlog}", file=sys.stderr)
+        return signals.exit_code()
+    checks = evaluate_autopilot(m, ms)
+    passed = all(ok for _, ok, _ in checks)
+    _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
+    print(f"companion: offboard (px4, OFFBOARD, position setpoints) {'PASSED' if passed else 'FAILED'}: final |z1| "
+          f"{m['final_tracking_error_m']} m (estimate), ρ̂ {m['estimate_final']}, fault reports "
+          f"{[e['motor'] for e in m['estimator_fault_events']] or 'none'}; recorded {tlog}")  # fmt: skip
+    return EXIT_OK if passed else EXIT_FAILED
+
+
 def cmd_offboard(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:
     if a.autopilot == "ardupilot":
         return cmd_offboard_ardupilot(a, ms)
+    if a.setpoint == "position":
+        return cmd_offboard_px4(a, ms, key)
+    # PX4 with attitude setpoints: the older wall-clock client (companion.offboard)
     from companion.offboard import Offboard, OffboardRefused
 
     tlog = a.tlog or _default_tlog(ms, f"offboard-{a.autopilot}")

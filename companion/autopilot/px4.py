@@ -216,3 +216,60 @@ def start(src: Path, model: str, instance: int, workdir: Path, params: dict[str,
     fh.close()
     return Px4Process(proc, workdir, out, instance, tmp)
 
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m companion.autopilot.px4 MODEL [--instance N] [--mission M.toml] [--speed F]`:
+    PX4 SITL started by hand as the orchestration starts it (a private runtime tree, the
+    parameters a companion-flown vehicle needs, the mission's vehicle if given), in the
+    foreground until Ctrl-C; its output goes to WORKDIR/px4.out."""
+    import argparse
+    import sys
+    import time
+
+    ap = argparse.ArgumentParser(prog="python -m companion.autopilot.px4", description=main.__doc__)
+    ap.add_argument("model", choices=sorted(MODELS), help="none_iris: on sim-bridge (TCP 4560+N); sihsim_quadx: SIH")
+    ap.add_argument("--instance", type=int, default=0, help="0..9: offboard MAVLink to UDP 14540+N")
+    ap.add_argument("--px4", metavar="DIR", help=f"the PX4 SITL build (default ${ENV_DIR}, else ../shared/sitl/px4)")
+    ap.add_argument("--mission", metavar="M.toml", help="set the parameters of this mission's vehicle (and SIH's)")
+    ap.add_argument("--speed", type=float, help="PX4_SIM_SPEED_FACTOR (SIH only; on sim-bridge its clock leads)")
+    ap.add_argument("--workdir", default=None, help="parameters, logs (default: a new temporary directory)")
+    a = ap.parse_args(argv)
+    try:
+        src = locate(a.px4)
+    except Px4NotFound as e:
+        print(f"px4: error: {e}", file=sys.stderr)
+        return 2
+    params: dict[str, float] = dict(COMPANION_PARAMS)
+    if a.mission:
+        from companion.mission.schema import ConfigError, load_mission
+
+        try:
+            P = load_mission(a.mission).vehicle
+            params.update(vehicle_params(P))
+            if a.model == "sihsim_quadx":
+                params.update(sih_params(P))
+        except (ConfigError, SihCannotFly) as e:
+            print(f"px4: error: {a.mission}: {e}", file=sys.stderr)
+            return 2
+    def interrupted(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupted)  # stopped like PX4 itself: SIGINT or SIGTERM
+    signal.signal(signal.SIGINT, interrupted)
+    work = Path(a.workdir or tempfile.mkdtemp(prefix="px4-work-"))
+    proc = start(src, a.model, a.instance, work, params, speed=a.speed)
+    print(f"px4: {a.model} instance {a.instance} running (pid {proc.proc.pid}); offboard MAVLink to UDP "
+          f"{14540 + a.instance}; output in {proc.stdout_path}; Ctrl-C stops it", file=sys.stderr)  # fmt: skip
+    try:
+        while proc.proc.poll() is None:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    rc = proc.stop()
+    print(f"px4: stopped (exit {rc}); ULog {proc.ulog_path()}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -121,3 +121,21 @@ def test_paper_mission_on_px4s_own_physics_sih(tmp_path: Path) -> None:
     assert all(abs(x - 1.0) < 0.05 for x in m["estimate_final"])
     assert m["setpoint_latency_ms"]["median"] < 100.0
     assert m["px4_ulog"] and Path(m["px4_ulog"]).is_file()
+
+
+def test_by_hand_offboard_against_a_px4_started_by_hand(tmp_path: Path) -> None:
+    """The README's by-hand line: PX4 (here SIH, started as `python -m companion.autopilot.px4`
+    starts it) and `companion run --mode offboard --autopilot px4`, on the vehicle's clock."""
+    ms = load_mission(PX4_MISSION)
+    params = {**px4_sitl.COMPANION_PARAMS, **px4_sitl.vehicle_params(ms.vehicle), **px4_sitl.sih_params(ms.vehicle)}
+    px4 = px4_sitl.start(px4_sitl.locate(None), "sihsim_quadx", 8, tmp_path / "px4", params, speed=2.0)
+    try:
+        p = subprocess.run([sys.executable, "-m", "companion.cli", "run", str(PX4_MISSION), "--mode", "offboard",
+                            "--autopilot", "px4", "--connect", "udpin:127.0.0.1:14548", "--tlog",
+                            str(tmp_path / "s.tlog")], capture_output=True, text=True, timeout=300)  # fmt: skip
+    finally:
+        px4.stop()
+    text = p.stdout + p.stderr
+    assert p.returncode == 0, text[-3000:]
+    assert "PASSED" in p.stdout and "mission t = 0" in text and "fault reports none" in p.stdout
+    assert (tmp_path / "s.tlog").stat().st_size > 100_000

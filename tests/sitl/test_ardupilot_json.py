@@ -136,6 +136,9 @@ def test_arducopter_takes_off_holds_through_a_motor_fault_and_lands_on_the_json_
         assert hb is not None, "no HEARTBEAT from ArduCopter within 60 s"
         copter.m.mav.request_data_stream_send(copter.m.target_system, copter.m.target_component,
                                               mavutil.mavlink.MAV_DATA_STREAM_ALL, 10, 1)  # fmt: skip
+        # the height at 50 Hz: the clock comparison below reads it
+        copter.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                       mavutil.mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 20_000)  # fmt: skip
         copter.wait(lambda: copter.prearm_ok and copter.boot_ms > 0, 120.0, "pre-arm checks")
         prearm_s = copter.boot_ms / 1e3
         copter.m.set_mode(GUIDED)

@@ -1,8 +1,15 @@
-"""The fast codec against pymavlink: same bytes out, same values in, for every numeric
-message of the common dialect, and CRC failures caught."""
+"""The fast codec against pymavlink: same bytes out, same values in, for the numeric
+messages of the common dialect, and CRC failures caught.
+
+`make test` checks a deterministic sample of the message classes that still holds every
+kind of field the dialect has (each type as scalar and array, base and extension field),
+both id ranges and the hot lockstep messages; APF_CODEC_ALL=1 (`make test-all`) sweeps
+every class."""
 
 from __future__ import annotations
 
+import inspect
+import os
 import random
 import struct
 
@@ -32,12 +39,60 @@ def _random_message(cls, rng: random.Random):
     return cls(*args)
 
 
-NUMERIC = [cls for cls in mavlink.mavlink_map.values() if codec_for(cls.id) is not None]
+ALL_NUMERIC = [cls for cls in mavlink.mavlink_map.values() if codec_for(cls.id) is not None]
+# the messages the lockstep and offboard paths decode or pack fast: always in the sample
+HOT = {mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_GPS,
+       mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+       mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+       mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+       mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE}  # fmt: skip
+EXTRA = 12  # seeded extra classes beyond the covering set (other lengths, orders, CRC extras)
+
+
+def features(cls) -> set[tuple]:
+    """What a class exercises in the codec: each field's type as scalar or array, as a base
+    or an extension field (the constructor's defaulted arguments), and its id range."""
+    defaulted = {n for n, p in inspect.signature(cls.__init__).parameters.items() if p.default is not p.empty}
+    out = {("id", cls.id > 255), ("extensions", bool(defaulted))}
+    for j, (name, ftype) in enumerate(zip(cls.fieldnames, cls.fieldtypes, strict=True)):
+        n = cls.array_lengths[cls.orders[j]]
+        out.add((ftype, "array" if n else "scalar", "extension" if name in defaulted else "base"))
+    return out
+
+
+def sample(classes: list, seed: int = 15) -> list:
+    """A greedy cover of every feature of `classes` (largest new share first, ties by id),
+    the hot messages, and EXTRA more drawn with a fixed seed: the same list every run."""
+    if os.environ.get("APF_CODEC_ALL") == "1":
+        return classes
+    feats = {cls.id: features(cls) for cls in classes}
+    chosen = {cls.id for cls in classes if cls.id in HOT}
+    left = set().union(*feats.values()) - set().union(set(), *(feats[i] for i in chosen))
+    while left:
+        best = max(sorted(feats), key=lambda i: len(feats[i] & left))
+        chosen.add(best)
+        left -= feats[best]
+    rest = sorted(set(feats) - chosen)
+    chosen |= set(random.Random(seed).sample(rest, min(EXTRA, len(rest))))
+    return [cls for cls in classes if cls.id in chosen]
+
+
+NUMERIC = sample(ALL_NUMERIC)
 
 
 def test_most_of_the_dialect_is_covered():
-    assert len(NUMERIC) > 150
+    assert len(ALL_NUMERIC) > 150
     assert codec_for(mavlink.MAVLINK_MSG_ID_STATUSTEXT) is None  # text: pymavlink's
+
+
+def test_the_sample_holds_every_kind_of_field_and_is_the_same_every_run():
+    every = set().union(*(features(cls) for cls in ALL_NUMERIC))
+    assert set().union(*(features(cls) for cls in NUMERIC)) == every
+    assert {("float", "array", "extension"), ("uint8_t", "scalar", "extension"), ("id", True)} <= every
+    assert HOT <= {cls.id for cls in NUMERIC}
+    assert [cls.id for cls in sample(ALL_NUMERIC)] == [cls.id for cls in NUMERIC]
+    if os.environ.get("APF_CODEC_ALL") != "1":
+        assert len(NUMERIC) < len(ALL_NUMERIC) // 3
 
 
 @pytest.mark.parametrize("cls", NUMERIC, ids=lambda c: c.msgname)
@@ -99,7 +154,13 @@ def test_frames_packed_from_constructor_arguments_are_pymavlinks(cls):
         assert codec.frame_args(args, mav.seq, mav.srcSystem, mav.srcComponent) == cls(*args).pack(mav)
 
 
-TEXT = [cls for cls in mavlink.mavlink_map.values() if codec_for(cls.id) is None]
+ALL_TEXT = [cls for cls in mavlink.mavlink_map.values() if codec_for(cls.id) is None]
+TEXT = sample(ALL_TEXT)  # the same cover for the text messages (char fields of every kind)
+
+
+def test_the_text_sample_holds_every_kind_of_field():
+    assert set().union(*(features(cls) for cls in TEXT)) == set().union(*(features(cls) for cls in ALL_TEXT))
+    assert any(ftype == "char" for ftype, *_ in set().union(*(features(cls) for cls in TEXT)))
 
 
 @pytest.mark.parametrize("cls", TEXT, ids=lambda c: c.msgname)

@@ -360,3 +360,17 @@ def test_describe_names_the_arducopter_channels(capsys) -> None:
 
     assert main(["describe", str(MISSION)]) == 0
     assert "motors 1..4 on output channels 1 2 3 4" in capsys.readouterr().out
+
+
+def test_serving_a_vehicle_that_is_not_a_quad_x_is_refused_in_one_line() -> None:
+    from conftest import mission_variant
+
+    plus = ('[[vehicle.rotors]]\nx_frd = 0.11\ny_frd = 0.0\nspin = "cw"\n'
+            '[[vehicle.rotors]]\nx_frd = -0.11\ny_frd = 0.0\nspin = "cw"\n'
+            '[[vehicle.rotors]]\nx_frd = 0.0\ny_frd = 0.11\nspin = "ccw"\n'
+            '[[vehicle.rotors]]\nx_frd = 0.0\ny_frd = -0.11\nspin = "ccw"\n\n[start]')  # fmt: skip
+    with mission_variant(MISSION, "[start]", plus, "apj_plus") as path:
+        r = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "serve", str(path), "--ardupilot-json",
+                            "--instance", "1"], cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "rotor 1 at 0° spinning cw: no ArduCopter quad-X motor there" in r.stderr

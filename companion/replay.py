@@ -390,7 +390,8 @@ def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, miss
         notes.append(why)
     else:
         model_ok = ms is not None and (fit is None or fit.fits)
-        expo = ms.vehicle.thrust_curve_k if model_ok else _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5)
+        expo = ms.vehicle.thrust_curve_k if model_ok else log.params.get(
+            "MOT_THST_EXPO", _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5))  # the log's own, where it says
         rel = estimate_relative(log.motors, log.state, thrust_curve_k=expo)
         per_flight += [relative_for_flight(log.motors, log.state, fl, expo) for fl in log.flights]
         if model_ok and log.state is not None and estimator != "relative":

@@ -40,15 +40,19 @@ class MotorEstimate:
     windows: int = 0  # independent windows the estimate rests on
     samples: int = 0  # samples inside them
     weakest: int | None = None  # 1-based, only where it is significantly the weakest
+    rho_end: list[float] | None = None  # over the flight's last third of windows, where it differs (a change)
+    sd_end: list[float] | None = None
     why_empty: str = ""
     note: str = ""
 
     def as_dict(self) -> dict:
-        r = None if self.rho is None else [round(x, 4) for x in self.rho]
-        s = None if self.sd is None else [round(x, 4) for x in self.sd]
-        return {"mode": self.mode, "flight": self.flight, "rho": r, "sd": s, "windows": self.windows,
-                "samples": self.samples, "weakest_motor": self.weakest, "why_empty": self.why_empty or None,
-                "note": self.note}  # fmt: skip
+        def r4(v):
+            return None if v is None else [round(x, 4) for x in v]
+
+        return {"mode": self.mode, "flight": self.flight, "rho": r4(self.rho), "sd": r4(self.sd),
+                "windows": self.windows, "samples": self.samples, "weakest_motor": self.weakest,
+                "why_empty": self.why_empty or None, "note": self.note, "rho_last_third": r4(self.rho_end),
+                "sd_last_third": r4(self.sd_end)}  # fmt: skip
 
 
 def ensure_boots(log: FlightLog) -> None:
@@ -87,6 +91,21 @@ def _summarise(vals: np.ndarray) -> tuple[list[float], list[float]]:
     return [float(x) for x in med], [float(x) for x in sd]
 
 
+def _changed(out: MotorEstimate, vals: np.ndarray) -> None:
+    """Where the flight's last third of windows differs from its whole by more than 3σ of both
+    (a fault mid-flight), give that too, and judge the weakest on it."""
+    k = len(vals)
+    if k < 9:
+        return
+    end = vals[k - k // 3 :]
+    r, sd = _summarise(end)
+    d = np.abs(np.array(r) - np.array(out.rho))
+    lim = 3.0 * np.hypot(np.nan_to_num(sd), np.nan_to_num(out.sd or [0.0] * len(r)))
+    if np.any((d > lim) & (d > 0.02)):
+        out.rho_end, out.sd_end = r, sd
+        out.weakest = significant_weakest(r, [0.0 if math.isnan(x) else x for x in sd])
+
+
 def relative_for_flight(motors: MotorSeries, state: StateSeries | None, fl: Flight, thrust_curve_k: float,
                         window_s: float = 2.0, min_command: float = 0.15) -> MotorEstimate:  # fmt: skip
     """ρ_rel over one flight: min_j f_j / f_i of the median commands over all its steady samples,
@@ -122,6 +141,8 @@ def relative_for_flight(motors: MotorSeries, state: StateSeries | None, fl: Flig
         out.sd = [math.nan] * n
     out.weakest = significant_weakest(out.rho, [0.0 if math.isnan(s) else s for s in out.sd]) if len(vals) >= 3 \
         else None  # fmt: skip
+    if vals:
+        _changed(out, np.array(vals))
     out.note = (f"median commands over {len(tt)} steady samples, σ from {len(vals)} windows of {window_s:g} s; "
                 "1 is the strongest motor, not necessarily a healthy one")  # fmt: skip
     return out
@@ -157,6 +178,7 @@ def absolute_for_flight(est: PassiveEstimate, state: StateSeries, fl: Flight, wi
     out.windows, out.samples = len(vals), n_samp
     if len(vals) >= 3:
         out.weakest = significant_weakest(out.rho, [0.0 if math.isnan(s) else s for s in out.sd])
+    _changed(out, arr)
     out.note = f"median of {len(vals)} non-overlapping {window_s:g} s windows ({n_samp} samples)"
     return out
 

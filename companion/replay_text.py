@@ -59,7 +59,10 @@ def _print_one(r: ReplayResult) -> None:
             continue
         vals = ", ".join(_num(x, sd) for x, sd in zip(e.rho, e.sd or [None] * len(e.rho)))
         weak = (f"motor {e.weakest} is the weakest" if e.weakest else "no motor significantly weaker than another")
-        print(f"  flight {e.flight} {e.mode}: ρ [{vals}] from {e.windows} windows, {e.samples} samples; {weak}")
+        end = ""
+        if e.rho_end is not None:
+            end = "; over its last third [" + ", ".join(_num(x, sd) for x, sd in zip(e.rho_end, e.sd_end)) + "]"
+        print(f"  flight {e.flight} {e.mode}: ρ [{vals}] from {e.windows} windows, {e.samples} samples{end}; {weak}")
     if "wrench" in s:
         wr = s["wrench"]
         fin = ", ".join(_num(x, sd) for x, sd in zip(wr["final"], wr["sd_final"]))

@@ -147,3 +147,33 @@ def test_an_offboard_session_rerun_agrees_with_what_it_published():
         assert e.weakest == 3
     ev = summary(r)["wrench"]["fault_events"]
     assert len(ev) == 1 and ev[0][1].startswith("motor 3")
+
+
+ARDU_ON_BRIDGE = LOGS / "arducopter_on_sim_bridge_motor3.bin"  # paper-ardupilot, ρ3 = 0.6 from 38.2 s (log time)
+
+
+def test_arducopter_dataflash_on_sim_bridge_finds_motor_3_and_flags_no_other():
+    r = replay(ARDU_ON_BRIDGE, str(ROOT / "configs" / "missions" / "paper-ardupilot.toml"))
+    assert r.log.format == "dataflash" and r.fit is not None and r.fit.fits
+    s = summary(r)
+    wr = s["wrench"]
+    assert abs(wr["final"][2] - 0.6) < 0.1 and all(abs(wr["final"][i] - 1.0) < 0.05 for i in (0, 1, 3))
+    assert [text.split()[1] for _, text in wr["fault_events"]] == ["3"]  # measured: one event, motor 3
+    for e in r.per_flight:
+        assert e.weakest == 3 and abs(e.rho[2] - 0.6) < 0.1, e  # measured 0.64-0.65 (flight median)
+        assert all(abs(e.rho[i] - 1.0) < 0.05 for i in (0, 1, 3))
+
+
+def test_a_log_that_never_armed_says_so(tmp_path):
+    log = TlogFile(PX4_SESSION)
+    recs = _records(log)
+    # the records before PX4's first armed heartbeat
+    hb = [k for k, r in enumerate(log.scan.records) if r[3] == 0 and r[4] == 5 and log.decode(r).base_mode & 128]
+    p = tmp_path / "ground.tlog"
+    p.write_bytes(b"".join(recs[: hb[0]]))
+    out = _cli("replay", str(p), "--mission", str(PAPER_PX4), "--json", str(tmp_path / "g.json"), "--quiet")
+    assert out.returncode == 0, out.stderr
+    assert "the vehicle never armed" in out.stdout and "weakest motor None" not in out.stdout
+    s = json.loads((tmp_path / "g.json").read_text())
+    assert s["flights"] == [] and s["no_estimate"].startswith("no armed flight")
+    assert "estimate" not in s and "wrench" not in s

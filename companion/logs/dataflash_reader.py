@@ -59,6 +59,7 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
     events: list[tuple[int, str]] = []
     frame = None
     warn: list[str] = []
+    params: dict[str, float] = {}
     n_read = 0
     ekf_name = None
     while True:
@@ -77,6 +78,7 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
             continue
         us = getattr(m, "TimeUS", None)
         if kind == "PARM":
+            params[str(m.Name)] = float(m.Value)
             if m.Name == "FRAME_CLASS":
                 frame = int(m.Value)
             continue
@@ -127,7 +129,8 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
         raise LogError(f"{path}: no DataFlash records (not an ArduPilot .bin log?)")
     veh = VehicleInfo(1, 1, 2 if frame in (None, 1) else None, 3, "quadrotor" if frame in (None, 1) else
                       f"FRAME_CLASS {frame}", "ArduPilot")  # fmt: skip
-    log = FlightLog(str(path), "dataflash", veh, None, None, counts=dict(sorted(counts.items())), warnings=warn)
+    log = FlightLog(str(path), "dataflash", veh, None, None, counts=dict(sorted(counts.items())), warnings=warn,
+                    params=params)  # fmt: skip
     t0 = min(x[0] for x in (ekf[:1] + att[:1] + rcou[:1] + imu[:1])) if (ekf or att or rcou or imu) else 0
 
     def ts(us):

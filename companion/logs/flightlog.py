@@ -133,6 +133,7 @@ class FlightLog:
     imu: ImuSeries | None = None
     boots: list[Boot] = field(default_factory=list)
     flights: list[Flight] = field(default_factory=list)
+    params: dict[str, float] = field(default_factory=dict)  # autopilot parameters the log records (DataFlash PARM)
     log_index: int = 1  # which log of the file this is (a file can hold logs copied together)
     logs_in_file: int = 1
 

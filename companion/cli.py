@@ -633,7 +633,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--mission's obstacles, and, on this companion's own sessions, a deterministic re-run of the controller. "
         "Exit 0 (with warnings for damaged logs), 2 when the file holds no valid data or the mission is invalid.",
     )
-    rp.add_argument("log", metavar="LOG", help="a .tlog (MAVProxy/QGC/this companion), an ArduPilot DataFlash .bin or a PX4 .ulg")
+    rp.add_argument("log", metavar="LOG", help="a .tlog (MAVProxy/QGC/this companion), an ArduPilot DataFlash "
+                    ".bin or a PX4 .ulg")  # fmt: skip
     rp.add_argument("--mission", metavar="FILE", help="vehicle model, obstacles and target (default: the one the "
                     "session's .json record names, if any)")  # fmt: skip
     rp.add_argument("--estimator", choices=("auto", "adaptive", "passive", "relative"), default="auto",

@@ -208,6 +208,8 @@ def evaluate(m: dict[str, Any], r: RunResult) -> list[tuple[str, bool, str]]:
                 w["max_z4"] is not None and w["max_z4"] <= c.fault_window_max_z4,
                 f"{w['max_z4']:.3g}",
             )
+    if c.fault_estimate_tol is not None:
+        out.extend(_estimate_checks(m, r, c.fault_estimate_tol, c.fault_estimate_within_s))
     for lim in c.fault_window_limits:
         w = m["fault_windows"][lim.window - 1]
         tag = f"[{w['start_s']:g}, {w['end_s']:g}] s"
@@ -216,4 +218,37 @@ def evaluate(m: dict[str, Any], r: RunResult) -> list[tuple[str, bool, str]]:
                 unit = " m" if label == "|z3|" else ""
                 add(f"max {label} ≤ {bound:g}{unit} in {tag}", key is not None and key <= bound,
                     "—" if key is None else f"{key:.3g}")  # fmt: skip
+    return out
+
+
+def _estimate_checks(m: dict[str, Any], r: RunResult, tol: float, within: float) -> list[tuple[str, bool, str]]:
+    """The published estimate (the wrench estimator's ρ, what RHO1..4 carry) against the
+    truth, and the fault monitor's reports against the faults flown: from `within` s after
+    each change of ρ (take-off, a fault's onset, its end) until the next, |ρ_w − ρ| ≤ tol on
+    every motor; each window's faulted motors (ρ < 1) reported once inside it, no other
+    report. A monitor that flags every motor fails a single-motor fault; one that flags
+    nothing fails any fault, and a false alarm fails a fault-free flight."""
+    L, ms = r.log, r.mission
+    t, rho, rho_w = L["t"], L["rho"], L["rho_w"]
+    out = []
+    changes = sorted({0.0} | {w.start_s for w in ms.faults.windows} | {w.end_s for w in ms.faults.windows})
+    changes = [x for x in changes if x < t[-1]]
+    for j, x in enumerate(changes):
+        end = changes[j + 1] if j + 1 < len(changes) else t[-1] + 1.0
+        seg = (t >= x + within) & (t < end)
+        if not seg.any():
+            continue
+        err = float(np.abs(rho_w[seg] - rho[seg]).max())
+        out.append((f"estimate within {tol:g} of ρ from {within:g} s after {x:g} s", err <= tol, f"max {err:.3g}"))
+    onsets = [(te, int(text.split()[1])) for te, text in m["fault_events"] if "recovered" not in text]
+    windows = ms.faults.windows
+    got, want = [], []
+    for w in windows:
+        want.append(sorted(i + 1 for i, x in enumerate(w.rho) if x < 1.0))
+        got.append(sorted(k for te, k in onsets if w.start_s <= te < w.end_s))
+    stray = sorted(k for te, k in onsets if not any(w.start_s <= te < w.end_s for w in windows))
+    detail = "; ".join(f"[{w.start_s:g}, {w.end_s:g}] s: motor(s) {g or 'none'} of {x or 'none'}"
+                       for w, g, x in zip(windows, got, want))  # fmt: skip
+    detail = (detail + "; " if detail else "") + f"outside the faults: {stray or 'none'}"
+    out.append(("one fault report per faulted motor, none otherwise", got == want and not stray, detail))
     return out

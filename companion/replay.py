@@ -535,11 +535,13 @@ def report_data(r: ReplayResult, metrics: dict | None = None, title: str | None 
     d = _report_data(r, metrics, title)
     L = r.log
     if flight is None:
-        d.title += f" · all of the log ({len(L.boots)} boot(s), {len(L.flights)} armed flight(s))"
+        d.shows = f"all of the log ({len(L.boots)} boot(s), {len(L.flights)} armed flight(s))"
+        d.title += f" · {d.shows}"
         return d
     fl = L.flights[flight - 1]
     a, b = fl.t_start, fl.t_end
-    d.title += f" · flight {fl.index} of {len(L.flights)} (boot {fl.boot}, {a:.1f}–{b:.1f} s)"
+    d.shows = f"flight {fl.index} of {len(L.flights)} (boot {fl.boot}, {a:.1f}–{b:.1f} s)"
+    d.title += f" · {d.shows}"
 
     def cut(t, *arrays):
         if t is None:

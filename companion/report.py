@@ -49,6 +49,7 @@ class ReportData:
     link: dict = field(default_factory=dict)  # statistics, shown as tables (nested dicts allowed)
     metrics: dict = field(default_factory=dict)  # headline figures, shown as a table
     warnings: list[str] = field(default_factory=list)  # shown at the top (damaged log regions, …)
+    shows: str = ""  # what span of the log the figures show (e.g. "flight 2 of 3, boot 1, 10.0–95.2 s")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -81,7 +82,22 @@ def _pair(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if y.ndim == 1:
         y = y[:, None]
     n = min(len(t), len(y))
-    return t[:n], y[:n]
+    return _gapped(t[:n], y[:n])
+
+
+def _gapped(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A NaN row inside every telemetry gap (longer than 1 s and 10 typical steps), so a line
+    is not drawn straight across time that has no data (a 15 s silence is no ramp)."""
+    if len(t) < 3:
+        return t, y
+    dt = np.diff(t)
+    step = float(np.median(dt[dt > 0])) if np.any(dt > 0) else 0.0
+    gaps = np.flatnonzero(dt > max(1.0, 10.0 * step))
+    if not gaps.size:
+        return t, y
+    t2 = np.insert(t, gaps + 1, t[gaps] + 0.5 * dt[gaps])
+    y2 = np.insert(y, gaps + 1, np.nan, axis=0)
+    return t2, y2
 
 
 def _mpl_label(s: str) -> str:
@@ -118,7 +134,7 @@ def event_kind(text: str) -> str:
         return "trap"
     if "failsafe" in s:
         return "failsafe"
-    if "mode" in s or "arm" in s:
+    if s in ("armed", "disarmed", "arm accepted") or s.startswith("mode "):  # not "PreArm: …"/"Arm: …" checks
         return "mode/arm"
     return "other"
 
@@ -247,8 +263,9 @@ def _fig_motors(d: ReportData) -> tuple[str, str, bytes] | None:
         ax.plot(t, u[:, i], color=f"C{i % 10}", lw=1.0, label=f"motor {i + 1}")
     _shade(ax, d.fault_windows)
     ax.set_xlabel("t (s)")
-    ax.set_ylabel(d.motor_label)
-    ax.set_title("Motor commands")
+    short, _, source = d.motor_label.partition(" from ")
+    ax.set_ylabel(short)  # the source goes in the title: a long label would spill outside the axes
+    ax.set_title("Motor commands" + (f"\n{source}" if source else ""), fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return "motor_commands", f"Motor commands over time ({d.motor_label})", _png(fig)
@@ -258,8 +275,9 @@ def _pick_labels(times: np.ndarray, kinds: list[str], limit: int) -> list[int]:
     """Which events get a text label, in placement priority: faults, failsafes and traps first (they matter most
     when labels compete for room), then the rest spread evenly over the run."""
     order = [int(i) for i in np.argsort(times, kind="stable")]
-    important = [i for i in order if kinds[i] in ("fault", "failsafe", "trap")]
-    rest = [i for i in order if kinds[i] not in ("fault", "failsafe", "trap")]
+    first = ("fault", "failsafe", "trap", "mode/arm")  # arming and mode changes before pre-arm chatter
+    important = [i for i in order if kinds[i] in first]
+    rest = [i for i in order if kinds[i] not in first]
     if len(important) >= limit:
         return [important[int(k)] for k in np.unique(np.linspace(0, len(important) - 1, limit).round())]
     room = limit - len(important)
@@ -354,7 +372,7 @@ def render_figures(d: ReportData) -> list[tuple[str, str, bytes]]:
     for make in makers:
         f = make(d)
         if f is not None:
-            figs.append(f)
+            figs.append((f[0], f"{f[1]} · {d.shows}" if d.shows else f[1], f[2]))
     return figs
 
 

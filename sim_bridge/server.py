@@ -225,7 +225,12 @@ class LockstepServer:
         self._last_usec = -1
         self._batch: list = []  # the last batch sent, as (codec, message arguments)
         self.resends = 0
-        self.lagged_answers = 0  # actuator messages stamped before the last batch, used as its answer
+        self.lagged_answers = 0  # actuator messages stamped before the last batch (PX4: ignored, see below)
+        # PX4 stamps each HIL_ACTUATOR_CONTROLS with the HIL_SENSOR time it answers (0 of 17,000 otherwise
+        # in a lockstep mission): in lockstep with PX4 only the answer to the last batch steps the plant,
+        # so one late answer (seen at the end of the free run under load) cannot shift every later step
+        # by an interval. The companion's direct mode stamps its own slots: it keeps the looser rule.
+        self.exact_answers = tcp and speed is None
         if allow is not None:
             self.link.allowed = set(allow)
         if signing_key is not None:
@@ -311,6 +316,9 @@ class LockstepServer:
                 if self.playout is not None:
                     if self._offer(msg):
                         got = True  # the rest of the datagram may hold more of the schedule
+                elif self.exact_answers and self._checked(msg) and msg.time_usec < self.engine.time_usec:
+                    self.link.stats.rx_stale += 1  # PX4 answering an earlier batch: not this one's answer
+                    self.lagged_answers += 1
                 elif self._usable(msg):
                     return msg
             if got:
@@ -437,8 +445,8 @@ class LockstepServer:
             due = t0 + eng.k * eng.interval_us * 1e-6 / pace
             while True:
                 for msg in self.link.recv(max(due - time.perf_counter(), 0.0)):
-                    if self._usable(msg):
-                        self.free_run_intervals = eng.k
+                    if self._usable(msg):  # the intervals PX4 left unanswered: up to the batch it answers
+                        self.free_run_intervals = msg.time_usec // eng.interval_us
                         return msg
                 if time.perf_counter() >= due:
                     break

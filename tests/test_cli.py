@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "missions" / "paper.toml"
 
@@ -50,13 +52,37 @@ def test_a_failing_mission_exits_1(tmp_path):
     assert any("final |z1|" in c for c in failed)
 
 
-def test_compare_prints_the_four_variants_and_the_no_ftc_ratio():
-    r = run("mission", "compare", str(PAPER), "--quiet", "--in-process")
+def test_compare_prints_the_four_variants_and_the_no_ftc_ratio(tmp_path):
+    """compare on its values: each column is that variant's own flight (the figures of an
+    in-process run of it), the ratio line is the ratio of the columns, and the verdict
+    lines name the criteria each variant failed."""
+    from companion.mission.metrics import compute_metrics
+    from companion.mission.runner import run_mission
+    from companion.mission.schema import load_mission
+
+    js = tmp_path / "c.json"
+    r = run("mission", "compare", str(PAPER), "--quiet", "--in-process", "--json", str(js))
     assert r.returncode == 0, r.stderr
-    header = r.stdout.splitlines()[1]
-    for v in ("improved", "traditional", "no-ftc", "literal-height"):
-        assert v in header
-    assert "no-FTC / improved" in r.stdout and "[30, 35] s" in r.stdout
+    res = json.loads(js.read_text())
+    assert list(res) == ["improved", "traditional", "no-ftc", "literal-height"]
+    ms = load_mission(PAPER)
+    for v in ("improved", "no-ftc"):
+        m = compute_metrics(run_mission(ms, v))
+        assert res[v]["fault_windows"] == m["fault_windows"] and res[v]["peak_height_m"] == m["peak_height_m"]
+    assert res["improved"]["final_tracking_error_m"] < 1e-5 < 20.0 < res["traditional"]["final_tracking_error_m"]
+    rows = {line.split("  ")[0]: line.split() for line in r.stdout.splitlines()}
+    z3 = rows["max |z3| in fault [30, 35] s (m)"]
+    assert [float(x) for x in z3[-4:]] == pytest.approx(
+        [res[v]["fault_windows"][1]["max_z3_m"] for v in res], rel=1e-3)  # fmt: skip
+    wi, wn = res["improved"]["fault_windows"][1], res["no-ftc"]["fault_windows"][1]
+    late = next(line for line in r.stdout.splitlines() if line.startswith("  [30, 35] s: max_z3"))
+    assert f"max_z3 ×{wn['max_z3_m'] / wi['max_z3_m']:.3g}," in late  # 2.33
+    lines = r.stdout.splitlines()
+    start = lines.index("the mission's criteria per variant:") + 1
+    verdict = {line.split()[0]: line for line in lines[start : start + 4]}
+    assert verdict["improved"].split()[1] == "PASS" and res["improved"]["passed"] is True
+    assert verdict["no-ftc"].split()[1] == "FAIL" and "max |z3| ≤ 0.001 m in [30, 35] s (0.00184)" in verdict["no-ftc"]
+    assert "trap detected and escaped" in verdict["traditional"] and res["traditional"]["passed"] is False
 
 
 def test_usage_errors_exit_2_in_one_line():

@@ -89,6 +89,18 @@ def test_paper_px4_mission_flies_in_lockstep(tmp_path: Path) -> None:
     assert m["mission_real_time_factor"] > 1.0
 
 
+def test_paper_px4_mission_flies_in_real_time(tmp_path: Path) -> None:
+    """--speed 1: sim-bridge steps on the wall clock (a late answer keeps the last command, as a
+    real ESC does), the same mission and criteria as in lockstep."""
+    rc, m, text = _mission(tmp_path, "--speed", "1")
+    assert rc == 0, text[-3000:]
+    assert m["mission_real_time_factor"] == pytest.approx(1.0, abs=0.05)
+    (onset,) = m["estimate_onsets"]
+    assert onset["settle_s"] is not None and onset["settle_s"] <= 2.0
+    assert [e["motor"] for e in m["estimator_fault_events"]] == [3]
+    assert not m["collided"] and m["min_surface_clearance_m"] >= 0.3 and m["final_tracking_error_m"] < 0.5
+
+
 def test_same_mission_without_the_fault_reports_none(tmp_path: Path) -> None:
     from conftest import mission_variant
 

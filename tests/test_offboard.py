@@ -1,6 +1,8 @@
-"""A scripted fake autopilot (PX4 or ArduPilot) checks the companion's offboard sequence:
-heartbeat → arm → setpoint stream ≥ 20 Hz for > 1 s → mode switch → continued stream;
-a refused arm or mode gives a clear error and exit code 1."""
+"""A scripted fake PX4 checks the companion's offboard sequence: heartbeat → arm → setpoint
+stream ≥ 20 Hz for > 1 s → mode switch → continued stream; a refused arm or mode gives a
+clear error and exit code 1. ArduPilot's offboard line flies the GUIDED client, whose
+sequence (estimate, GUIDED, arm, take-off waited for, then setpoints) tests/test_guided.py
+checks against a scripted ArduCopter."""
 
 from __future__ import annotations
 
@@ -77,7 +79,7 @@ def run_companion(port: int, autopilot: str, tmp_path: Path, duration: float = 3
     )  # fmt: skip
 
 
-@pytest.mark.parametrize(("autopilot", "mode_param"), [("px4", 6.0), ("ardupilot", 4.0)])
+@pytest.mark.parametrize(("autopilot", "mode_param"), [("px4", 6.0)])
 def test_offboard_sequence(tmp_path, autopilot, mode_param):
     port = free_port()
     ap = FakeAutopilot(port, autopilot)
@@ -91,9 +93,6 @@ def test_offboard_sequence(tmp_path, autopilot, mode_param):
     cmds = [(t, m) for t, k, m in ap.log if k == "COMMAND_LONG"]
     sps = [t for t, k, _ in ap.log if k == "SET_POSITION_TARGET_LOCAL_NED"]
     expected = [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE]
-    if autopilot == "ardupilot":  # GUIDED takes off on command
-        expected.append(mavlink.MAV_CMD_NAV_TAKEOFF)
-        assert cmds[2][1].param7 == 9.0  # to h_d
     assert [m.command for _, m in cmds] == expected
     t_arm, arm = cmds[0]
     t_mode, mode = cmds[1]

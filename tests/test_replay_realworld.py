@@ -177,3 +177,19 @@ def test_a_log_that_never_armed_says_so(tmp_path):
     s = json.loads((tmp_path / "g.json").read_text())
     assert s["flights"] == [] and s["no_estimate"].startswith("no armed flight")
     assert "estimate" not in s and "wrench" not in s
+
+
+ARDU_CLEAN = LOGS / "arducopter_on_sim_bridge_no_fault.bin"  # the same vehicle and flight, no fault
+
+
+def test_a_fault_free_arducopter_flight_mismatched_warns_and_with_its_own_model_reads_1(tmp_path):
+    bad = replay(ARDU_CLEAN, str(PAPER))
+    assert bad.fit is not None and not bad.fit.fits and bad.wrench is None
+    assert any("does not fit" in w for w in bad.log.warnings)
+    assert not any(e.mode == "absolute" for e in bad.per_flight)
+    own = replay(ARDU_CLEAN, str(ROOT / "configs" / "missions" / "paper-ardupilot.toml"))
+    assert own.fit.fits and not own.truth  # a foreign log (no record of this companion): checked, fits
+    assert own.wrench is not None and own.wrench.events == []
+    assert np.all(np.abs(own.wrench.rho[len(own.wrench.rho) // 2 :] - 1.0) < 0.05)
+    (ab,) = [e for e in own.per_flight if e.mode == "absolute"]
+    assert all(abs(x - 1.0) < 0.05 for x in ab.rho) and ab.weakest is None  # measured: 1.000 each

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from companion import loopprof
 from companion.adapter import StateAdapter
 from companion.controller import Controller
 from companion.failsafe import FailsafeConfig, failsafe_thrusts
@@ -129,6 +130,17 @@ def run_direct(
         write_sidecar(tlog_path, ms, variant)
     ctrl = Controller(P, C, ms.obstacles)
     adapter = StateAdapter()
+    # hot callables bound once (and, with APF_LOOP_PROFILE set, timed: companion.loopprof)
+    update, feed, target_at = ctrl.update, adapter.feed, ms.target.at
+    dec_state, enc_commands, dec_commands = decode_state, encode_commands, decode_commands
+    prof = loopprof.for_process("companion")
+    if prof is not None:
+        prof.endpoint(link)
+        if out is not None:
+            prof.endpoint(out)
+        update, target_at = prof.wrap("control", update), prof.wrap("control", target_at)
+        feed, dec_state = prof.wrap("decode", feed), prof.wrap("decode", dec_state)
+        enc_commands, dec_commands = prof.wrap("encode", enc_commands), prof.wrap("book", dec_commands)
     res = DirectResult()
     heartbeat = mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
@@ -188,6 +200,9 @@ def run_direct(
             next_hb += HEARTBEAT_PERIOD_US
             out.send(heartbeat)
 
+    if prof is not None:
+        book = prof.wrap("book", book)
+
     def finished(st, us: int) -> bool:
         """After each state answered: progress about once a simulated second; True at the end."""
         nonlocal next_progress, shown
@@ -216,14 +231,14 @@ def run_direct(
     def control(st, slot_us: int) -> list[float]:
         """Latency budget: one controller tick for the slot at slot_us, from the state
         predicted for then; the command joins the datagram being built."""
-        target = ms.target.at(st.t)
+        target = target_at(st.t)
         t0 = perf()
-        step = ctrl.update(st, target)
+        step = update(st, target)
         tick_s = perf() - t0
-        u = encode_commands(guarded(step), P)
+        u = enc_commands(guarded(step), P)
         if slot_us < end_us:
             sent.append(mavlink.MAVLink_hil_actuator_controls_message(slot_us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
-        f_cmd = decode_commands(u, P)
+        f_cmd = dec_commands(u, P)
         book(st, step, target, f_cmd, tick_s, slot_us)
         return f_cmd
 
@@ -239,9 +254,11 @@ def run_direct(
             msgs = link.recv(max(wait, 0.0005))
             got = False
             for msg in msgs:
-                fields = adapter.feed(msg)
+                fields = feed(msg)
                 if fields is None:
                     continue
+                if prof is not None and not res.ticks:
+                    prof.start()  # the loop from the first state on (not the wait for sim-bridge)
                 got = True
                 last_state_wall = perf()
                 if res.ticks and fields.time_usec == last_us:  # a repeated batch: our answer was lost
@@ -256,7 +273,7 @@ def run_direct(
                     if out is not None:
                         out.send(_statustext(mavlink.MAV_SEVERITY_NOTICE, text))
                     failsafe_since = None
-                st = decode_state(fields)
+                st = dec_state(fields)
                 if comp is not None:
                     us = last_us = fields.time_usec
                     sent.clear()
@@ -269,16 +286,16 @@ def run_direct(
                     if finished(st, us):
                         return res
                     continue
-                target = ms.target.at(st.t)
+                target = target_at(st.t)
                 t0 = perf()
-                step = ctrl.update(st, target)
+                step = update(st, target)
                 tick_s = perf() - t0
-                u = encode_commands(guarded(step), P)
+                u = enc_commands(guarded(step), P)
                 us = last_us = fields.time_usec
                 if us < end_us:
                     last_cmd = (_ACTUATORS, (us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
                     link.send_args(last_cmd)
-                book(st, step, target, decode_commands(u, P), tick_s, us)
+                book(st, step, target, dec_commands(u, P), tick_s, us)
                 if finished(st, us):
                     return res
             if got:
@@ -323,6 +340,9 @@ def run_direct(
         return res
     finally:
         res.wall_time_s = perf() - t_wall0
+        if prof is not None:
+            prof.stop(res.ticks)
+            prof.write()
         res.reanchors = ctrl.ref.reanchor_count
         for why, n in adapter.rejected.items():
             link.stats.rejected_by[why] = link.stats.rejected_by.get(why, 0) + n

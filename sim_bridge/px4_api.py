@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+from typing import Final
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # type: ignore[import-untyped]  # noqa: E402
@@ -54,6 +55,18 @@ ATTITUDE_QUATERNION = codec_for(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 # integer ranges of the MAVLink types
 I16, U16, I32, U32, U8 = (-32768, 32767), (0, 65535), (-(2**31), 2**31 - 1), (0, 2**32 - 1), (0, 255)
 U16_KNOWN = (0, 65534)  # a uint16 whose UINT16_MAX means "unknown" (HIL_GPS eph, epv, vel)
+# the same bounds as plain constants: the per-interval builders pass them directly (compiled, a
+# call spread from a tuple goes through the generic calling path, ~10× the cost of the call)
+I16_LO: Final = -32768
+I16_HI: Final = 32767
+I32_LO: Final = -(2**31)
+I32_HI: Final = 2**31 - 1
+U16K_LO: Final = 0
+U16K_HI: Final = 65534
+U32_LO: Final = 0
+U32_HI: Final = 2**32 - 1
+U8_LO: Final = 0
+U8_HI: Final = 255
 
 _SATURATED: dict[str, int] = {}  # "MESSAGE.field" → values clamped so far in this process
 
@@ -118,7 +131,8 @@ def imu_truth(q_enu_flu, omega_flu, acc_world_enu, g: float):
 def hil_sensor_fields(time_usec: int, f_frd, w_frd, mag_frd, p_hpa: float, alt_amsl_m: float,
                       temp_c: float) -> tuple:  # fmt: skip
     """HIL_SENSOR's arguments from its values (all float fields: nothing to saturate)."""
-    return (time_usec, *f_frd, *w_frd, *mag_frd, p_hpa, 0.0, alt_amsl_m, temp_c, FIELDS_UPDATED, 0)
+    return (time_usec, f_frd[0], f_frd[1], f_frd[2], w_frd[0], w_frd[1], w_frd[2], mag_frd[0], mag_frd[1],
+            mag_frd[2], p_hpa, 0.0, alt_amsl_m, temp_c, FIELDS_UPDATED, 0)
 
 
 def hil_sensor_args(time_usec: int, q_enu_flu, omega_flu, acc_world_enu, alt_amsl_m: float, g: float) -> tuple:
@@ -143,11 +157,13 @@ def hil_gps_fields(time_usec: int, p_enu, v_ned, eph_m: float, epv_m: float, sat
     speed = math.hypot(vn, ve)
     cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000 if speed > 0.05 else 65535
     return (
-        time_usec, 3, sat(lat * 1e7, *I32, "HIL_GPS.lat"), sat(lon * 1e7, *I32, "HIL_GPS.lon"),
-        sat(alt * 1000.0, *I32, "HIL_GPS.alt"), sat(eph_m * 100.0, *U16_KNOWN, "HIL_GPS.eph"),
-        sat(epv_m * 100.0, *U16_KNOWN, "HIL_GPS.epv"), sat(speed * 100.0, *U16_KNOWN, "HIL_GPS.vel"),
-        sat(vn * 100.0, *I16, "HIL_GPS.vn"), sat(ve * 100.0, *I16, "HIL_GPS.ve"), sat(vd * 100.0, *I16, "HIL_GPS.vd"),
-        cog, sat_int(satellites, *U8, "HIL_GPS.satellites_visible"), 0, 0,
+        time_usec, 3,
+        sat(lat * 1e7, I32_LO, I32_HI, "HIL_GPS.lat"), sat(lon * 1e7, I32_LO, I32_HI, "HIL_GPS.lon"),
+        sat(alt * 1000.0, I32_LO, I32_HI, "HIL_GPS.alt"), sat(eph_m * 100.0, U16K_LO, U16K_HI, "HIL_GPS.eph"),
+        sat(epv_m * 100.0, U16K_LO, U16K_HI, "HIL_GPS.epv"), sat(speed * 100.0, U16K_LO, U16K_HI, "HIL_GPS.vel"),
+        sat(vn * 100.0, I16_LO, I16_HI, "HIL_GPS.vn"), sat(ve * 100.0, I16_LO, I16_HI, "HIL_GPS.ve"),
+        sat(vd * 100.0, I16_LO, I16_HI, "HIL_GPS.vd"),
+        cog, sat_int(satellites, U8_LO, U8_HI, "HIL_GPS.satellites_visible"), 0, 0,
     )  # fmt: skip
 
 
@@ -165,11 +181,16 @@ def hil_state_quaternion_args(time_usec: int, p_enu, v_enu, q_enu_flu, omega_flu
     an, ae, ad = frames.enu_to_ned(acc_world_enu)
     mg = 1000.0 / frames.G0
     return (
-        time_usec, list(q), *w, sat(lat * 1e7, *I32, "HIL_STATE_QUATERNION.lat"),
-        sat(lon * 1e7, *I32, "HIL_STATE_QUATERNION.lon"), sat(alt * 1000.0, *I32, "HIL_STATE_QUATERNION.alt"),
-        sat(vn * 100.0, *I16, "HIL_STATE_QUATERNION.vx"), sat(ve * 100.0, *I16, "HIL_STATE_QUATERNION.vy"),
-        sat(vd * 100.0, *I16, "HIL_STATE_QUATERNION.vz"), 0, 0, sat(an * mg, *I16, "HIL_STATE_QUATERNION.xacc"),
-        sat(ae * mg, *I16, "HIL_STATE_QUATERNION.yacc"), sat(ad * mg, *I16, "HIL_STATE_QUATERNION.zacc"),
+        time_usec, list(q), w[0], w[1], w[2],
+        sat(lat * 1e7, I32_LO, I32_HI, "HIL_STATE_QUATERNION.lat"),
+        sat(lon * 1e7, I32_LO, I32_HI, "HIL_STATE_QUATERNION.lon"),
+        sat(alt * 1000.0, I32_LO, I32_HI, "HIL_STATE_QUATERNION.alt"),
+        sat(vn * 100.0, I16_LO, I16_HI, "HIL_STATE_QUATERNION.vx"),
+        sat(ve * 100.0, I16_LO, I16_HI, "HIL_STATE_QUATERNION.vy"),
+        sat(vd * 100.0, I16_LO, I16_HI, "HIL_STATE_QUATERNION.vz"), 0, 0,
+        sat(an * mg, I16_LO, I16_HI, "HIL_STATE_QUATERNION.xacc"),
+        sat(ae * mg, I16_LO, I16_HI, "HIL_STATE_QUATERNION.yacc"),
+        sat(ad * mg, I16_LO, I16_HI, "HIL_STATE_QUATERNION.zacc"),
     )  # fmt: skip
 
 
@@ -179,7 +200,8 @@ def local_position_ned(f: StateFields) -> mavlink.MAVLink_message:
 
 def local_position_ned_args(f: StateFields) -> tuple:
     n = f.ned
-    return (sat_int(f.time_usec // 1000, *U32, "LOCAL_POSITION_NED.time_boot_ms"), n[0], n[1], n[2], n[3], n[4], n[5])
+    return (sat_int(f.time_usec // 1000, U32_LO, U32_HI, "LOCAL_POSITION_NED.time_boot_ms"), n[0], n[1], n[2], n[3],
+            n[4], n[5])  # fmt: skip
 
 
 def attitude_quaternion(f: StateFields) -> mavlink.MAVLink_message:
@@ -188,8 +210,8 @@ def attitude_quaternion(f: StateFields) -> mavlink.MAVLink_message:
 
 def attitude_quaternion_args(f: StateFields) -> tuple:
     n = f.ned
-    return (sat_int(f.time_usec // 1000, *U32, "ATTITUDE_QUATERNION.time_boot_ms"), n[6], n[7], n[8], n[9], n[10],
-            n[11], n[12], [0.0, 0.0, 0.0, 0.0])  # fmt: skip
+    return (sat_int(f.time_usec // 1000, U32_LO, U32_HI, "ATTITUDE_QUATERNION.time_boot_ms"), n[6], n[7], n[8], n[9],
+            n[10], n[11], n[12], [0.0, 0.0, 0.0, 0.0])  # fmt: skip
 
 
 def acceleration(v, v_prev, dt: float) -> tuple[float, float, float]:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from companion import loopprof
 from companion.link import TcpServerEndpoint, UdpEndpoint
 from companion.mission.model import Mission
 from companion.wire import decode_commands
@@ -235,6 +236,27 @@ class LockstepServer:
             self.link.allowed = set(allow)
         if signing_key is not None:
             self.link.setup_signing(signing_key)
+        self._lockstep_batch = px4_api.lockstep_batch
+        self._decode_commands = decode_commands
+        self.prof: loopprof.LoopProfile | None = None
+
+    def _profile(self, prof: loopprof.LoopProfile) -> None:
+        """APF_LOOP_PROFILE: time the loop's parts (companion.loopprof)."""
+        self.prof = prof
+        if isinstance(self.link, UdpEndpoint) and not isinstance(self.link, TcpServerEndpoint):
+            prof.endpoint(self.link)
+        else:
+            self.link._ingest = prof.wrap("decode", self.link._ingest)
+            self.link._frames_args = prof.wrap("encode", self.link._frames_args)
+        self.engine = loopprof.TimedProxy(self.engine, prof, step="physics", truth="state", measured="state")
+        self._lockstep_batch = prof.wrap("encode", self._lockstep_batch)
+        self._decode_commands = prof.wrap("decode", self._decode_commands)
+        self._usable = prof.wrap("decode", self._usable)
+        self.truth = loopprof.TimedProxy(self.truth, prof, state="truth", step="truth")
+        if self.control is not None:
+            self.control = loopprof.TimedProxy(self.control, prof, poll="control port", hold="control port")
+        if self.face is not None:
+            self.face = loopprof.TimedProxy(self.face, prof, tick="gcs")
 
     def _send_batch(self) -> None:
         eng = self.engine
@@ -244,7 +266,7 @@ class LockstepServer:
         acc = px4_api.acceleration(tr.v, self._v_prev, eng.interval_us * 1e-6) if eng.k else (0.0, 0.0, 0.0)
         self._v_prev = tr.v
         # packed straight from the message arguments (no pymavlink objects: the same bytes)
-        batch = px4_api.lockstep_batch(us, tr, eng.measured(tr), acc, ms.vehicle.g, us % GPS_PERIOD_US == 0,
+        batch = self._lockstep_batch(us, tr, eng.measured(tr), acc, ms.vehicle.g, us % GPS_PERIOD_US == 0,
                                        self.hil)  # fmt: skip
         self.link.send_args(*batch)
         self._batch = batch
@@ -387,6 +409,10 @@ class LockstepServer:
             if first and self.face is not None and self.transport == "tcp":
                 self.face.attach(first[0].get_srcSystem())  # the autopilot's system id (PX4: instance + 1)
         self.link.peer_types = None
+        prof = loopprof.for_process("sim-bridge")
+        if prof is not None:
+            self._profile(prof)
+            prof.start()
         n_ticks = int(round(ms.duration_s * 1e6 / eng.interval_us)) + 1
         px4_api.reset_saturation_counts()
         self._t0 = time.perf_counter()
@@ -408,6 +434,9 @@ class LockstepServer:
             self.log(f"sim-bridge: {e} at t = {eng.t:.3f} s")
             self.ended = str(e)
         wall = time.perf_counter() - self._t0
+        if prof is not None:
+            prof.stop(eng.k)
+            prof.write()
         n = self.truth.trim()
         epoch = eng.epoch_s if math.isfinite(eng.epoch_s) else None
         summary = {"sim_time_s": eng.t, "wall_time_s": wall, "link": self.link.stats.as_dict(),
@@ -490,7 +519,7 @@ class LockstepServer:
                 armed, thrusts = False, [0.0] * 4
             else:
                 armed = self.armed = bool(msg.mode & MODE_ARMED)
-                thrusts = decode_commands(list(msg.controls[:4]), ms.vehicle) if armed else [0.0] * 4
+                thrusts = self._decode_commands(list(msg.controls[:4]), ms.vehicle) if armed else [0.0] * 4
             row = eng.step(thrusts)
             self._send_batch()  # the flight stack waits on this: bookkeeping comes after
             self.truth.step(row.f, row.rho, row.plant_saturated)

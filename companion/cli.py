@@ -160,7 +160,7 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
     for flag, bad in (("--setpoint", a.setpoint != "position" and not ardu), ("--param", a.param and not ardu),
                       ("--gcs", a.gcs is not None and not ardu)):  # fmt: skip
         if bad:
-            print(f"companion: error: {flag} is for --autopilot ardupilot-sitl", file=sys.stderr)
+            print(f"companion: error: {flag} is for --autopilot ardupilot-sitl or ardupilot", file=sys.stderr)
             return EXIT_USAGE
     params: dict[str, float] = {}
     for kv in a.param:
@@ -192,8 +192,8 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
     out = Path(a.out) if a.out else Path("out") / f"{ms.name}-{a.autopilot}"
     opt = AutopilotOptions(a.autopilot, a.px4, a.instance, a.speed, out, a.seed, a.quiet,
                            planner_uses_estimate=a.planner == "estimate", client=a.client,
-                           estimate=not ardu, ardupilot_dir=a.ardupilot, ardupilot_params=params, gcs=a.gcs,
-                           setpoint=a.setpoint)  # fmt: skip
+                           estimate=a.autopilot != "ardupilot-sitl", ardupilot_dir=a.ardupilot,
+                           ardupilot_params=params, gcs=a.gcs, setpoint=a.setpoint)  # fmt: skip
     try:
         m, _ = fly(a.mission, ms, opt, log=lambda s: print(s, file=sys.stderr, flush=True))
     except (Px4NotFound, ArduPilotNotFound, CannotFly) as e:
@@ -532,13 +532,15 @@ def build_parser() -> argparse.ArgumentParser:
     from companion.campaign.cli import add_parser as add_campaign_parser
 
     run.add_argument("--from-campaign", metavar="ROWS:RUN", help=ROWSPEC_HELP)
-    run.add_argument("--autopilot", choices=("px4", "px4-sih", "ardupilot-sitl"),
+    run.add_argument("--autopilot", choices=("px4", "px4-sih", "ardupilot-sitl", "ardupilot"),
                      help="fly the mission with a real autopilot: px4 starts sim-bridge and PX4 SITL (none_iris), "
                      "takes off, flies the APF reference in OFFBOARD on the vehicle's clock, lands, and scores "
                      "the flight on sim-bridge's truth (metrics.json in --out, default out/NAME-px4); px4-sih "
                      "flies PX4's own physics (SIH) given the mission's vehicle: obstacles virtual, no faults, "
                      "scored on PX4's estimate; ardupilot-sitl flies a stock ArduCopter on its own physics "
-                     "(run-arducopter +) in GUIDED: obstacles virtual, no faults, scored on its estimate")  # fmt: skip
+                     "(run-arducopter +) in GUIDED: obstacles virtual, no faults, scored on its estimate; ardupilot "
+                     "starts sim-bridge's JSON physics and ArduCopter (run-arducopter JSON) on it, flies GUIDED, "
+                     "scores on the truth")  # fmt: skip
     run.add_argument("--ardupilot", metavar="DIR", help="ArduCopter SITL build (run-arducopter, arducopter); default "
                      "$ARDUPILOT_SITL_DIR, else ../shared/sitl/ardupilot")  # fmt: skip
     run.add_argument("--setpoint", choices=("position", "attitude"), default="position",

@@ -51,6 +51,7 @@ class ScriptedArduCopter(threading.Thread):
         self.p = [0.0, 0.0, 0.0]  # NED
         self.climb_to: float | None = None  # take-off height (m) while taking off
         self.takeoff_done_s: float | None = None
+        self.height_at_first_target: float | None = None
         self.first_target_s: float | None = None
         self.params = {"GUID_OPTIONS": 0.0, "MOT_THST_HOVER": 0.39}
         self.log: list[tuple[float, str, object]] = []
@@ -80,7 +81,8 @@ class ScriptedArduCopter(threading.Thread):
                 next_tx += 0.02
                 self.send(mavlink.MAVLink_attitude_quaternion_message(ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4))
                 if now > self.estimate_after_s:
-                    self.send(mavlink.MAVLink_local_position_ned_message(ms, *self.p, 0.0, 0.0, 0.0))
+                    vz = -2.5 if self.climb_to is not None and self.takeoff_done_s is None and self.armed else 0.0
+                    self.send(mavlink.MAVLink_local_position_ned_message(ms, *self.p, 0.0, 0.0, vz))
                     self.send(mavlink.MAVLink_home_position_message(0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0))
             try:
                 data = self.sock.recv(65535)
@@ -142,7 +144,8 @@ class ScriptedArduCopter(threading.Thread):
                 self.send(mavlink.MAVLink_param_value_message(name.encode(), self.params[name],
                                                               mavlink.MAV_PARAM_TYPE_REAL32, len(self.params), 0))
         elif kind == "SET_POSITION_TARGET_LOCAL_NED" and self.mode == GUIDED:
-            self.first_target_s = self.first_target_s or now
+            if self.first_target_s is None:
+                self.first_target_s, self.height_at_first_target = now, -self.p[2]
             self.climb_to = None
             self.p = [msg.x, msg.y, msg.z]
         elif kind == "SET_ATTITUDE_TARGET":
@@ -197,9 +200,9 @@ def test_guided_sequence_waits_for_the_estimate_and_the_take_off(tmp_path: Path)
     takeoff = next(m for _, c, m in cmds if c == mavlink.MAV_CMD_NAV_TAKEOFF)
     assert takeoff.param7 == 2.5
     sps = [t for t, k, _ in ac.log if k == "SET_POSITION_TARGET_LOCAL_NED"]
-    assert sps and ac.takeoff_done_s is not None
-    # no position target until the height is reached (within 0.2 m: 2.3 m at 2.5 m/s is 0.08 s before the top)
-    assert sps[0] >= ac.takeoff_done_s - 0.1, (sps[0], ac.takeoff_done_s)
+    # no position target until the take-off has finished: the height reached (within 0.1 m), the climb stopped
+    assert sps and ac.takeoff_done_s is not None and sps[0] >= ac.takeoff_done_s, (sps[:1], ac.takeoff_done_s)
+    assert ac.height_at_first_target == pytest.approx(2.5)
     assert len([t for t in sps if t > sps[0] + 1.0]) >= 20  # streamed through the mission
     assert "PASSED" in r.stdout and "waiting for a position estimate" in r.stderr
 
@@ -318,4 +321,5 @@ def test_ardupilot_options_are_refused_for_px4() -> None:
     r = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run", str(MISSION), "--autopilot", "px4",
                         "--setpoint", "attitude"], capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2
-    assert r.stderr.strip() == "companion: error: --setpoint is for --autopilot ardupilot-sitl"
+    want = "companion: error: --setpoint is for --autopilot ardupilot-sitl or ardupilot"
+    assert r.stderr.strip().splitlines()[-1] == want

@@ -148,3 +148,102 @@ def fly_by_hand(ms: Mission, listen: tuple[str, int], setpoint: str = "position"
               "wall_time_s": round(time.monotonic() - wall0, 2), "mission_wall_s": round(mission_wall, 2),
               "mission_real_time_factor": round(mission_vehicle / mission_wall, 2) if mission_wall > 0 else None})
     return m, rec
+
+
+# sim-bridge holds the JSON lockstep to at most this × real time: the companion is outside the
+# lockstep and must keep up (PX4's ceiling, orchestrate.LOCKSTEP_MAX_SPEED, is 4.5×)
+JSON_MAX_SPEED = 4.0
+JSON_SPEEDUP = 100.0  # ArduPilot's own pacing: far above, so sim-bridge's ceiling is the one that holds
+
+
+def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) -> tuple[dict, FlightRecord]:
+    """`--autopilot ardupilot`: sim-bridge's JSON physics (--ardupilot-json --instance N, the truth)
+    and a stock ArduCopter (`run-arducopter JSON N`, parameters from the mission's vehicle),
+    the mission flown in GUIDED on the vehicle's clock with t = 0 told to sim-bridge (the
+    faults start then) and the live ρ̂ published; ArduCopter stopped first, then sim-bridge
+    (it writes the truth log); scored on the truth. Raises ArduPilotNotFound, CannotFly,
+    FlightError."""
+    import os
+    import subprocess
+    import sys
+
+    from companion.autopilot.ardupilot_vehicle import UnflyableVehicle, vehicle_params
+    from companion.autopilot.orchestrate import (
+        BOOT_MARGIN_S,
+        ESTIMATOR_RATE_HZ,
+        CannotFly,
+        Epoch,
+        _free_udp_port,
+        estimate_metrics,
+        truth_metrics,
+    )
+    from companion.mission.udp_runner import stop
+    from sim_bridge.ardupilot_json import motor_channels
+
+    try:
+        params = {**vehicle_params(ms.vehicle), **opt.ardupilot_params}
+    except UnflyableVehicle as e:
+        raise CannotFly(f"{ms.name}: {e}") from None
+    src = ap.locate(opt.ardupilot_dir)
+    out = Path(opt.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    truth = out / "truth.npz"
+    truth.unlink(missing_ok=True)
+    work = out / "arducopter-work"
+    shutil.rmtree(work / "logs", ignore_errors=True)
+    control_port = _free_udp_port()
+    speed = opt.speed if opt.speed is not None else JSON_MAX_SPEED
+    sb_cmd = [sys.executable, "-m", "sim_bridge.cli", "serve", mission_path, "--ardupilot-json", "--instance",
+              str(opt.instance), "--duration", f"{ms.duration_s + BOOT_MARGIN_S:g}", "--peer-timeout", "60",
+              "--truth-log", str(truth), "--control", f"udp:127.0.0.1:{control_port}", "--speed", f"{speed:g}"]
+    if opt.seed is not None:
+        sb_cmd += ["--seed", str(opt.seed)]
+    extra: tuple[str, ...] = ()
+    if opt.gcs is not None:
+        extra = ("--serial1", f"udpclient:{opt.gcs[0]}:{opt.gcs[1]}")
+    tlog = str(out / "session.tlog")
+    wall0 = time.monotonic()
+    fl = ArduCopterGuided(ms, ("127.0.0.1", ap.mavlink_port(opt.instance)), tlog_path=tlog,
+                          log=(lambda s: None) if opt.quiet else log, takeoff_alt_m=opt.takeoff_alt_m,
+                          setpoint=opt.setpoint)  # fmt: skip
+    if opt.estimate:
+        from companion.estimation.live import LiveEstimator
+
+        fl.estimator = LiveEstimator(ms.vehicle, rate_hz=ESTIMATOR_RATE_HZ, motor_channels=motor_channels(ms.vehicle))
+        fl.planner_uses_estimate = opt.planner_uses_estimate
+    sb = proc = epoch = None
+    try:
+        with (out / "sim-bridge.out").open("w") as sb_out:
+            sb = subprocess.Popen(sb_cmd, stdout=sb_out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                  env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+        epoch = Epoch(control_port)
+        fl.on_start = epoch
+        proc = ap.start(src, "JSON", opt.instance, work, params, speedup=JSON_SPEEDUP, extra=extra)
+        log(f"companion: ArduCopter SITL (JSON, instance {opt.instance}) on sim-bridge's JSON physics (UDP "
+            f"{ap.json_port(opt.instance)}), lockstep at most {speed:g}× real time; its output in "
+            f"{proc.stdout_path}")  # fmt: skip
+        mission_wall, mission_vehicle = fly_guided(fl, ms, log, opt.quiet)
+    finally:
+        fl.close()
+        if epoch is not None:
+            epoch.close()
+        if proc is not None:  # first, while sim-bridge still answers its frames
+            proc.stop()
+        if sb is not None:
+            stop(sb, grace_s=20.0)  # writes the truth log on SIGTERM
+    rec = fl.rec
+    m = truth_metrics(ms, truth, rec)
+    m.update(_flight_report(fl, rec, tlog))
+    m.update(_figures(rec))
+    dataflash = proc.dataflash_log() if proc is not None else None
+    m.update({"autopilot": "ardupilot", "scored_on": "truth", "truth_log": str(truth),
+              "ardupilot_params": params, "dataflash_log": str(dataflash) if dataflash else None,
+              "lockstep_max_speed": speed,
+              "arducopter_output": str(proc.stdout_path) if proc is not None else None})  # fmt: skip
+    if opt.estimate:
+        m.update(estimate_metrics(ms, Path(tlog), rec))
+        m["planner_uses_estimate"] = opt.planner_uses_estimate
+    rtf = round(mission_vehicle / mission_wall, 2) if mission_wall > 0 else None
+    m.update({"wall_time_s": round(time.monotonic() - wall0, 2), "mission_wall_s": round(mission_wall, 2),
+              "mission_real_time_factor": rtf})  # fmt: skip
+    return m, rec

@@ -245,7 +245,10 @@ class ArduCopterGuided(Px4Offboard):
                                   f"{self.clock.s - self.rec.phases['take-off']:.1f} s of vehicle time, nothing "
                                   f"gained for {self.progress_s:g} s{self._last_text()}")  # fmt: skip
 
-        self.wait(lambda: self.state.p[2] - z0 > alt - 0.2, vehicle_s, f"take-off to {alt:g} m", climbing)
+        def done() -> bool:  # the height reached and the climb stopped: ArduCopter's take-off has finished
+            return self.state.p[2] - z0 > alt - 0.1 and abs(self.state.v[2]) < 0.3
+
+        self.wait(done, vehicle_s, f"take-off to {alt:g} m", climbing)
         self.rec.phases["take-off done"] = self.clock.s
         self._event(f"take-off done at {self.state.p[2]:.2f} m in "
                     f"{self.clock.s - self.rec.phases['take-off']:.1f} s")  # fmt: skip

@@ -269,6 +269,10 @@ def fly(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) -> tup
         from companion.autopilot.ardupilot_mission import fly_ardupilot_sitl
 
         return fly_ardupilot_sitl(ms, opt, log)
+    if opt.autopilot == "ardupilot":  # ArduCopter on sim-bridge's JSON physics, scored on the truth
+        from companion.autopilot.ardupilot_mission import fly_ardupilot
+
+        return fly_ardupilot(mission_path, ms, opt, log)
     return fly_px4(mission_path, ms, opt, log)
 
 

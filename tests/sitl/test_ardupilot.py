@@ -1,6 +1,6 @@
-"""Against the real ArduCopter SITL (../shared/sitl/ardupilot, or $ARDUPILOT_SITL_DIR) on its own
-physics: `make sitl` runs these, `make test` does not. Instance 2 (MAVLink UDP 14570)
-throughout, at ArduPilot's --speedup 5: every wait is in the vehicle's time.
+"""Against the real ArduCopter SITL (../shared/sitl/ardupilot, or $ARDUPILOT_SITL_DIR): `make
+sitl` runs these, `make test` does not. Instance 2 (MAVLink UDP 14570, JSON 9022)
+throughout; on ArduCopter's own physics at its --speedup 5, every wait in the vehicle's time.
 
 The flights: the by-hand offboard line against `run-arducopter +` with stock parameters,
 `mission run --autopilot ardupilot-sitl` with position and with attitude setpoints. The
@@ -8,7 +8,8 @@ refusals and interruptions, each exit 1 with one line naming it: arm refused (a 
 failure provoked by BATT_ARM_VOLT above the simulated battery), LAND set by another
 MAVLink client mid-flight, a force disarm by another client mid-flight, and a take-off
 that makes no progress (every simulated motor at a tenth of its thrust: SIM_ENGINE_FAIL,
-SIM_ENGINE_MUL)."""
+SIM_ENGINE_MUL). Last, `--autopilot ardupilot`: the paper-ardupilot mission on sim-bridge's
+JSON physics, judged on its truth."""
 
 from __future__ import annotations
 
@@ -191,3 +192,23 @@ def test_takeoff_without_progress_ends_the_run(tmp_path: Path) -> None:
     assert rc == 1
     line = _last_line(text)
     assert line.startswith("companion: error: no take-off progress: "), line
+
+
+def test_paper_ardupilot_mission_on_the_json_physics(tmp_path: Path) -> None:
+    """`--autopilot ardupilot`: sim-bridge's JSON physics and ArduCopter JSON, scored on the truth."""
+    out = tmp_path / "run"
+    p = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run",
+                        str(ROOT / "configs" / "missions" / "paper-ardupilot.toml"), "--autopilot", "ardupilot",
+                        "--instance", str(INSTANCE), "--out", str(out), "--quiet"], capture_output=True, text=True,
+                       timeout=540)  # fmt: skip
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scored_on"] == "truth" and Path(m["truth_log"]).is_file()
+    assert not m["collided"] and m["final_tracking_error_m"] < 0.5
+    (onset,) = m["estimate_onsets"]  # ρ3 = 0.6 from t = 15 s, started by sim-bridge at the epoch the client gave
+    assert onset["settle_s"] is not None and onset["settle_s"] <= 2.0
+    assert [e["motor"] for e in m["estimator_fault_events"]] == [3]
+    assert m["dataflash_log"] and Path(m["dataflash_log"]).is_file()
+    print(f"ardupilot (JSON): final |z1| {m['final_tracking_error_m']} m, ρ̂ settled {onset['settle_s']} s, "
+          f"clearance {m['min_surface_clearance_m']} m, wall {m['wall_time_s']} s, mission ×"
+          f"{m['mission_real_time_factor']}")

@@ -39,7 +39,8 @@ browser:
 test: $(STAMP) build lint browser
 	$(BIN)/python -m pytest --ignore=tests/sitl
 
-# against the real autopilots: PX4 SITL from $$PX4_SITL_DIR or ../shared/sitl/px4
+# against the real autopilots: PX4 SITL from $$PX4_SITL_DIR or ../shared/sitl/px4, ArduCopter SITL from
+# $$ARDUPILOT_SITL_DIR or ../shared/sitl/ardupilot
 sitl: $(STAMP) build
 	$(BIN)/python -m pytest tests/sitl -v
 

@@ -38,7 +38,7 @@ class ScriptedArduCopter(threading.Thread):
     times here are its own)."""
 
     def __init__(self, port: int, legacy: bool = False, refuse: str | None = None, estimate_after_s: float = 1.0,
-                 land_at_s: float | None = None, speed: float = 1.0) -> None:  # fmt: skip
+                 land_at_s: float | None = None, speed: float = 1.0, climb_mps: float = 2.5) -> None:  # fmt: skip
         super().__init__(daemon=True)
         self.dest = ("127.0.0.1", port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -46,7 +46,7 @@ class ScriptedArduCopter(threading.Thread):
         self.sock.settimeout(0.005)
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.legacy, self.refuse, self.estimate_after_s, self.land_at_s = legacy, refuse, estimate_after_s, land_at_s
-        self.speed = speed
+        self.speed, self.climb_mps = speed, climb_mps
         self.mode, self.armed, self.streams = 0, False, False
         self.p = [0.0, 0.0, 0.0]  # NED
         self.climb_to: float | None = None  # take-off height (m) while taking off
@@ -81,7 +81,8 @@ class ScriptedArduCopter(threading.Thread):
                 next_tx += 0.02
                 self.send(mavlink.MAVLink_attitude_quaternion_message(ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4))
                 if now > self.estimate_after_s:
-                    vz = -2.5 if self.climb_to is not None and self.takeoff_done_s is None and self.armed else 0.0
+                    climbing = self.climb_to is not None and self.takeoff_done_s is None and self.armed
+                    vz = -self.climb_mps if climbing else 0.0
                     self.send(mavlink.MAVLink_local_position_ned_message(ms, *self.p, 0.0, 0.0, vz))
                     self.send(mavlink.MAVLink_home_position_message(0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0))
             try:
@@ -94,7 +95,7 @@ class ScriptedArduCopter(threading.Thread):
 
     def _move(self, now: float, dt: float) -> None:
         if self.climb_to is not None and self.armed:
-            self.p[2] = max(self.p[2] - 2.5 * dt, -self.climb_to)
+            self.p[2] = max(self.p[2] - self.climb_mps * dt, -self.climb_to)
             if self.p[2] <= -self.climb_to and self.takeoff_done_s is None:
                 self.takeoff_done_s = now
         if self.mode == LAND and self.armed:
@@ -235,6 +236,15 @@ def test_refused_command_exits_1_naming_it(tmp_path: Path, refuse: str, want: st
     assert last.startswith(want), last
     if refuse == "arm":  # retried for 30 s of vehicle time, then ArduPilot's reason
         assert last.endswith("ArduPilot says: PreArm: Battery 1 below minimum arming voltage"), last
+
+
+def test_take_off_without_progress_exits_1_naming_it(tmp_path: Path) -> None:
+    r, ac = fly_against(tmp_path, climb_mps=0.005, speed=3.0)  # 4 cm in 8 s of its time: no progress
+    assert r.returncode == 1
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("companion: error: no take-off progress: 0.0"), last
+    assert "of 2.5 m after " in last and "nothing gained for 8 s" in last
+    assert not any(k == "SET_POSITION_TARGET_LOCAL_NED" for _, k, _ in ac.log)
 
 
 def test_attitude_setpoints_set_thrust_as_thrust_first(tmp_path: Path) -> None:

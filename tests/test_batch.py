@@ -92,3 +92,22 @@ def test_a_batch_keeps_only_the_log_columns_asked_for():
     assert np.array_equal(part.log["rho_hat"], full.log["rho_hat"]) and np.array_equal(part.log["t"], full.log["t"])
     with pytest.raises(KeyError, match="'p' was not recorded"):
         part.log["p"]
+
+
+def test_batch_timings_are_labelled_the_batchs():
+    """One controller update and one wall clock serve the whole batch: the metrics give them
+    under "batch", not as a scenario's own tick time or real-time factor; a single run's
+    metrics have no such entry."""
+    from companion.mission.metrics import compute_metrics
+
+    ms = load_mission(MISSIONS / "paper.toml")
+    mss = [replace(ms, duration_s=3.0, seed=s) for s in (1, 2, 3)]
+    batch = run_batch(mss)
+    m = compute_metrics(batch[0])
+    assert m["tick_mean_us"] is None and m["real_time_factor"] is None and m["wall_time_s"] is None
+    b = m["batch"]
+    assert b["scenarios"] == 3 and b["tick_mean_us"] > 0.0 and b["tick_max_us"] >= b["tick_mean_us"]
+    assert b["wall_per_scenario_s"] == pytest.approx(b["wall_time_s"] / 3, rel=1e-3)
+    assert b["real_time_factor"] == pytest.approx(3.0 / b["wall_time_s"], rel=1e-2)
+    single = compute_metrics(run_mission(mss[0]))
+    assert "batch" not in single and single["tick_mean_us"] > 0.0

@@ -2,7 +2,11 @@
 rounding, target, controller, plant — stepped as arrays over scenarios. Each stage is the
 single-run source executed over arrays (companion/arraymode.py); only event bookkeeping
 (trap flags, the fault monitor, collisions) is per scenario. Gives each mission's
-RunResult, the same as run_mission's for it (tests/test_batch.py)."""
+RunResult, the same as run_mission's for it (tests/test_batch.py), except the timings: one
+controller update and one wall clock serve the whole batch, so each log's tick time is the
+batch's tick and `batch_scenarios` / `batch_wall_s` say so; compute_metrics reports them under
+"batch" (per batch) and not as the scenario's own. RunResult.wall_time_s is the batch's wall
+time shared out (÷ N), what a campaign's wall-per-run figure adds up."""
 
 from __future__ import annotations
 
@@ -102,7 +106,7 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
             tgt = target.at(t)
             t0 = time.perf_counter()
             step = ctrl.update(st, tgt)
-            tick_s = (time.perf_counter() - t0) / n
+            tick_s = time.perf_counter() - t0  # the whole batch's update
             f_cmd = A.wire.decode_commands(A.wire.encode_commands(step.f, P), P)
             trapped = np.broadcast_to(np.asarray(step.ref.trapped, dtype=bool), (n,))
             for i in np.flatnonzero(trapped != trapped_prev).tolist():
@@ -123,7 +127,8 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
                 log[:, k0 : k + 1, :] = block[: k + 1 - k0].transpose(2, 0, 1)
             if progress is not None and k % every == 0:
                 progress(k, n_ticks)
-    wall = (time.perf_counter() - t_wall0) / n
+    batch_wall = time.perf_counter() - t_wall0
+    wall = batch_wall / n
     reanchors = np.broadcast_to(np.asarray(ctrl.ref.reanchor_count), (n,))
     out = []
     for i, m in enumerate(mss):
@@ -136,6 +141,7 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
         extra["rho"] = partial(_rho_column, A, m, t_col)
         extra["p_target"] = partial(_target_column, A, m, t_col)
         log_i = RunLog(log[i], slices, {c: v for c, v in extra.items() if c in wanted})
+        log_i.extra.update(batch_scenarios=n, batch_wall_s=batch_wall)  # not columns: the batch's figures
         out.append(RunResult(m, variant, log_i, list(world.collisions), plant.impacts[i], wall, int(reanchors[i]),
                              True, ev))  # fmt: skip
     return out

@@ -151,6 +151,20 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
         "real_time_factor": round(float(t[-1]) / r.wall_time_s, 2) if r.wall_time_s > 0 else None,
         "events": [{"t_s": round(a, 4), "event": b} for a, b in r.events],
     }
+    n_batch = L.extra.get("batch_scenarios")
+    if n_batch is not None:
+        # flown in a batch: the tick and the wall clock were the batch's, not this scenario's
+        # (RunResult.wall_time_s is the batch's shared out); reported as such, not as its own
+        wall_b = float(L.extra["batch_wall_s"])
+        m["batch"] = {
+            "scenarios": int(n_batch),
+            "tick_mean_us": m["tick_mean_us"], "tick_max_us": m["tick_max_us"],
+            "missed_deadlines": m["missed_deadlines"], "wall_time_s": round(wall_b, 4),
+            "real_time_factor": round(float(t[-1]) / wall_b, 2) if wall_b > 0 else None,
+            "wall_per_scenario_s": round(r.wall_time_s, 4),
+        }  # fmt: skip
+        for key in ("tick_mean_us", "tick_max_us", "missed_deadlines", "wall_time_s", "real_time_factor"):
+            m[key] = None
     return m
 
 

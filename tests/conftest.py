@@ -28,3 +28,76 @@ def mission_variant(base: Path, old: str, new: str, name: str):
         yield path
     finally:
         path.unlink()
+
+
+# --- markers and the parallel run (`make test` runs pytest-xdist, `-n 2`) ------------------
+
+# tests whose assertions bound wall-clock rates or durations: `make test` runs them alone,
+# after the parallel part, so that the suite's own second worker does not starve them
+REALTIME = (
+    "tests/test_link.py::test_real_time_mode_at_speed_1_keeps_its_deadlines",
+    "tests/test_lossy.py::test_compensated_takeoff_through_loss_and_jitter",
+    "tests/test_lossy.py::test_the_last_batch_is_repeated_in_real_time",
+    "tests/test_lossy.py::test_compensated_link_loss_enters_and_leaves_failsafe",
+    "tests/test_hardening.py::test_a_killed_mission_keeps_its_tlog_and_summary",
+    "tests/test_offboard.py::",
+    "tests/test_control_port.py::",
+)
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: a long scenario, run by `make sitl` and `make test-all`, not `make test`")
+    config.addinivalue_line("markers", "realtime: asserts wall-clock rates or deadlines; run without a parallel worker")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark the real-time tests, and keep the tests that share a module-scoped fixture on
+    one xdist worker (`--dist loadgroup`), so that an expensive fixture (a mission flown
+    once for several tests) is not flown again on the other worker."""
+    import pytest
+
+    for item in items:
+        if item.nodeid.startswith(REALTIME):
+            item.add_marker(pytest.mark.realtime)
+        info = getattr(item, "_fixtureinfo", None)
+        module = item.nodeid.split("::")[0]
+        shared = sorted(name for name, defs in (info.name2fixturedefs.items() if info else ())
+                        if defs and defs[-1].scope != "function" and defs[-1].baseid == module)  # fmt: skip
+        if shared and not item.get_closest_marker("xdist_group"):
+            item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}.{shared[0]}"))
+
+
+class CpuPressure:
+    """How much of a stretch of wall time some task on this machine waited for a CPU
+    (Linux pressure stall information, /proc/pressure/cpu "some"); None without PSI. A
+    real-time deadline missed while the machine was that contended is the machine's, not
+    the code's: a test then says so instead of failing."""
+
+    PATH = Path("/proc/pressure/cpu")
+
+    def __init__(self) -> None:
+        self.share: float | None = None
+
+    @classmethod
+    def _total_us(cls) -> int | None:
+        try:
+            line = cls.PATH.read_text().splitlines()[0]
+        except (OSError, IndexError):
+            return None
+        return int(line.rsplit("total=", 1)[1])
+
+    def __enter__(self) -> CpuPressure:
+        import time
+
+        self._t0, self._p0 = time.monotonic(), self._total_us()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import time
+
+        p1, wall = self._total_us(), time.monotonic() - self._t0
+        if self._p0 is not None and p1 is not None and wall > 0:
+            self.share = (p1 - self._p0) * 1e-6 / wall
+
+    def contended(self, limit: float = 0.05) -> bool:
+        return self.share is not None and self.share > limit

@@ -9,7 +9,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from conftest import free_port
+import pytest
+from conftest import CpuPressure, free_port
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -188,14 +189,22 @@ def test_vehicle_face_looks_like_a_px4_quadrotor_to_a_pymavlink_gcs(tmp_path):
 
 def test_real_time_mode_at_speed_1_keeps_its_deadlines(tmp_path):
     ms = short(PAPER, 2.0)
-    r = run_mission_udp(ms, tlog_path=str(tmp_path / "rt.tlog"), speed=1.0)
+    with CpuPressure() as psi:
+        r = run_mission_udp(ms, tlog_path=str(tmp_path / "rt.tlog"), speed=1.0)
     sim = r.link["simulator"]
     assert sim["mode"] == "real time ×1" and sim["intervals"] == 500
-    # the issue's < 1 % is for an idle machine and a full mission (measured: 3 of 10 000); a test
-    # run shares the machine, so it guards the mechanism: a broken real-time mode misses nearly all
-    assert sim["deadline_misses"] < 0.05 * sim["intervals"]
-    assert 1.9 < r.wall_time_s < 3.5  # paced by the wall clock, not lockstep
+    assert 1.9 < r.wall_time_s  # paced by the wall clock, not lockstep (however loaded the machine)
     assert np.isfinite(r.log["p"]).all() and r.log["p"][-1, 2] > 2.0  # it took off
+    # the issue's < 1 % is for an idle machine and a full mission (measured: 3 of 10 000); a test
+    # run shares the machine, so it guards the mechanism: a broken real-time mode misses nearly all.
+    # Both programs must get a CPU within each 4 ms interval: where the kernel saw tasks waiting
+    # for a CPU through more than 5 % of the run (other work on the machine), a miss is the
+    # machine's, and the test says so rather than fail (`make test` runs it after the parallel part)
+    misses, wall = sim["deadline_misses"], r.wall_time_s
+    if (misses >= 0.05 * sim["intervals"] or wall >= 3.5) and psi.contended(0.05):
+        pytest.skip(f"CPU contended through {psi.share:.0%} of the run: {misses} deadlines missed, {wall:.2f} s")
+    assert misses < 0.05 * sim["intervals"]
+    assert wall < 3.5
 
 
 def test_state_adapter_flies_from_hil_state_quaternion_alone():

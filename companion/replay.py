@@ -99,6 +99,7 @@ class ReplayResult:
     others: list[ReplayResult] = field(default_factory=list)  # further logs in the same file
     live: LiveRerun | None = None  # the offboard live estimator re-run on an autopilot session
     why_no_estimate: str = ""
+    truth_shift_s: float = 0.0  # mission time = log t + this (an autopilot session's mission t = 0 epoch)
 
 
 @dataclass
@@ -154,6 +155,13 @@ def _find_mission(path: Path, mission_path: str | None) -> tuple[Mission | None,
         except (OSError, ValueError):
             meta = {}
     src = mission_path or meta.get("mission")
+    if not src:  # an autopilot session's run directory: metrics.json names the mission it flew
+        named = _mission_from_run_dir(path)
+        if named is not None:
+            src, meta = str(named), {"mission": str(named), "from": "metrics.json"}
+    epoch = _run_dir_epoch(path)
+    if epoch is not None:
+        meta = {**meta, "epoch_s": epoch}
     if not src:
         return None, "no mission: no vehicle model, no obstacles (relative estimate only)", meta
     try:
@@ -162,8 +170,35 @@ def _find_mission(path: Path, mission_path: str | None) -> tuple[Mission | None,
         if mission_path:
             raise
         return None, f"the session's mission {src} no longer loads ({e}); relative estimate only", meta
-    how = "given" if mission_path else f"from the session record {side.name}"
+    how = "given" if mission_path else (f"named by {Path(path).parent / 'metrics.json'}" if meta.get("from")
+                                        else f"from the session record {side.name}")  # fmt: skip
     return ms.variant(meta.get("variant", "improved")), f"mission {ms.name} ({src}, {how})", meta
+
+
+def _run_dir_epoch(path: Path) -> float | None:
+    """The autopilot time of mission t = 0 (metrics.json's mission_epoch_s), where the run says."""
+    mfile = path.parent / "metrics.json"
+    try:
+        v = json.loads(mfile.read_text()).get("mission_epoch_s") if mfile.is_file() else None
+    except (OSError, ValueError, AttributeError):
+        return None
+    return float(v) if isinstance(v, (int, float)) else None
+
+
+def _mission_from_run_dir(path: Path) -> Path | None:
+    """`mission run --out DIR` writes DIR/session.tlog and DIR/metrics.json with the mission's
+    name; the mission file is configs/missions/NAME.toml of this project, where it exists."""
+    mfile = path.parent / "metrics.json"
+    if not mfile.is_file():
+        return None
+    try:
+        name = json.loads(mfile.read_text()).get("mission")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(name, str) or not name or "/" in name:
+        return None
+    cand = Path(__file__).resolve().parent.parent / "configs" / "missions" / f"{name}.toml"
+    return cand if cand.is_file() else None
 
 
 def planner_along(state: StateSeries, ms: Mission, aligned: bool, lookahead_s: float = 2.0) -> PlannerReplay:
@@ -360,7 +395,14 @@ def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, miss
     own = tfile is not None and log.counts.get("HIL_ACTUATOR_CONTROLS", 0) > 0
     nvf = dialect.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
     published = tfile is not None and any(r[5] == COMPANION_COMPONENT and r[3] == nvf for r in tfile.scan.records)
-    truth = ms is not None and (own or bool(meta) or published)  # this companion's own session
+    # this companion's own session: a direct-mode record, or an autopilot session whose mission
+    # clock is known (metrics.json's epoch); the log's t then maps to mission time t + shift
+    sidecar = bool(meta) and "from" not in meta and "epoch_s" not in meta
+    shift = 0.0
+    if published and meta.get("epoch_s") is not None and log.boots:
+        b = log.boots[0]
+        shift = (b.clock_start_s - b.t_start) - meta["epoch_s"]
+    truth = ms is not None and (own or sidecar or (published and meta.get("epoch_s") is not None))
     rerun = live = None
     notes = []
     if own and ms is not None and estimator in ("auto", "adaptive"):
@@ -417,10 +459,11 @@ def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, miss
         notes.append(f"passive estimator, {est.note}")
     planner = None
     if ms is not None and log.state is not None and len(log.state) > 1:
-        aligned = own or bool(meta)
+        aligned = own or sidecar
         planner = planner_along(log.state, ms, aligned)
     r = ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender, wrench)
     r.per_flight, r.fit, r.truth, r.live, r.why_no_estimate = per_flight, fit, truth, live, why
+    r.truth_shift_s = shift
     return r
 
 
@@ -456,8 +499,9 @@ def summary(r: ReplayResult) -> dict:
         out["wrench"] = {"final": [round(float(x), 4) for x in wr.rho[-1]],
                          "sd_final": [round(float(x), 4) for x in wr.sd[-1]], "fault_events": wr.events}  # fmt: skip
         if r.truth and r.mission.faults.windows:
-            true = np.array([r.mission.faults.rho(float(x)) for x in wr.t])
-            out["wrench"]["estimate_convergence"] = estimate_convergence(wr.t, true, wr.rho, r.mission)
+            tm = wr.t + r.truth_shift_s  # on the mission's clock
+            true = np.array([r.mission.faults.rho(float(x)) for x in tm])
+            out["wrench"]["estimate_convergence"] = estimate_convergence(tm, true, wr.rho, r.mission)
     out["logs_in_file"], out["log_index"] = L.logs_in_file, L.log_index
     out["boots"] = [{"boot": b.index, "t_start_s": round(b.t_start, 3), "t_end_s": round(b.t_end, 3),
                      "vehicle_clock_s": [round(b.clock_start_s, 3), round(b.clock_end_s, 3)],
@@ -569,7 +613,8 @@ def _report_data(r: ReplayResult, metrics: dict | None = None, title: str | None
     if ms is not None:
         d.obstacles = [Obstacle(o.x, o.y, o.r_c, o.z_o) for o in ms.obstacles]
         if r.truth:  # the mission's fault schedule is truth only for this companion's own sessions
-            d.fault_windows = [(w.start_s, min(w.end_s, L.duration_s)) for w in ms.faults.windows]
+            sh = r.truth_shift_s
+            d.fault_windows = [(w.start_s - sh, min(w.end_s - sh, L.duration_s)) for w in ms.faults.windows]
     aligned = r.planner is not None and r.planner.goal.startswith("the mission")
     if r.planner is not None:
         d.p_ref = r.planner.p_ref
@@ -584,8 +629,8 @@ def _report_data(r: ReplayResult, metrics: dict | None = None, title: str | None
         e = r.estimate
         d.rho_t, d.rho_hat = e.t, e.rho
         d.rho_label = "ρ̂ (passive, absolute)" if e.mode == "absolute" else "relative effectiveness (passive)"
-    if d.rho_t is not None and ms is not None and aligned and r.truth:
-        d.rho_true = np.array([ms.faults.rho(float(x)) for x in d.rho_t])
+    if d.rho_t is not None and ms is not None and r.truth:
+        d.rho_true = np.array([ms.faults.rho(float(x) + r.truth_shift_s) for x in d.rho_t])
     if L.motors is not None:
         d.motor_t, d.motor_u, d.motor_label = L.motors.t, L.motors.u, f"motor command (0..1) from {L.motors.source}"
     d.events = list(L.events)

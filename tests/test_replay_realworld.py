@@ -141,7 +141,7 @@ def test_an_offboard_session_rerun_agrees_with_what_it_published():
     assert lv is not None and len(lv.t) > 300
     assert lv.max_abs_diff < 1e-6  # measured: 0 (the same code on the same messages, in the same order)
     assert [t for _, t in lv.events] == [t for _, t in lv.published_events] and len(lv.events) == 1
-    assert r.truth  # this companion's own session (it published ρ̂): the mission is its truth
+    assert not r.truth  # without its run's metrics.json the mission's clock is unknown: no truth from it
     for e in r.per_flight:
         assert abs(e.rho[2] - 0.6) < 0.1 and all(abs(e.rho[i] - 1.0) < 0.05 for i in (0, 1, 3)), e
         assert e.weakest == 3
@@ -193,3 +193,19 @@ def test_a_fault_free_arducopter_flight_mismatched_warns_and_with_its_own_model_
     assert np.all(np.abs(own.wrench.rho[len(own.wrench.rho) // 2 :] - 1.0) < 0.05)
     (ab,) = [e for e in own.per_flight if e.mode == "absolute"]
     assert all(abs(x - 1.0) < 0.05 for x in ab.rho) and ab.weakest is None  # measured: 1.000 each
+
+
+def test_the_offboard_run_directory_names_its_mission_and_its_clock(tmp_path):
+    """`companion replay DIR/session.tlog` as `mission run --autopilot px4 --out DIR` left it: the mission
+    comes from metrics.json, and its fault schedule is truth on the mission's clock (t = 0 at PX4 13.264 s)."""
+    (tmp_path / "session.tlog").write_bytes(PX4_SESSION.read_bytes())
+    (tmp_path / "metrics.json").write_text(json.dumps({"mission": "paper-px4", "mission_epoch_s": 13.264}))
+    out = _cli("replay", str(tmp_path / "session.tlog"), "--json", str(tmp_path / "s.json"), "--quiet")
+    assert out.returncode == 0, out.stderr
+    assert "mission paper-px4" in out.stdout and "named by" in out.stdout
+    assert "live estimator re-run: 336 published ρ̂ compared, max |Δ| 0" in out.stdout
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["truth_from_mission"]
+    (conv,) = s["wrench"]["estimate_convergence"]
+    assert conv["t_s"] == 15.0 and conv["settle_s"] < 2.0  # measured: 0.268 s
+    assert s["planner"]["goal"].startswith("the recorded path")  # PX4's clock is not the mission's target clock

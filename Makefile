@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= out
 
-.PHONY: demo test lint bench compare clean build browser sitl
+.PHONY: demo test test-all lint bench compare clean build browser sitl
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,13 +36,23 @@ compare: $(STAMP)
 browser:
 	@scripts/ensure-chromium
 
+# `make test` (≤ 4 min on 2 cores): the suite on 2 pytest-xdist workers (tests that share a
+# module's fixture stay on one worker), then the tests that time themselves against the wall
+# clock (marker realtime) alone. Long scenarios (marker slow) run in `make sitl`; `make test-all`
+# runs everything in one process, the codec properties over every message class included.
+PYTEST_WORKERS ?= 2
 test: $(STAMP) build lint browser
-	$(BIN)/python -m pytest --ignore=tests/sitl
+	$(BIN)/python -m pytest --ignore=tests/sitl -m "not slow and not realtime" -n $(PYTEST_WORKERS) --dist loadgroup
+	$(BIN)/python -m pytest --ignore=tests/sitl -m "realtime and not slow"
+
+test-all: $(STAMP) build lint browser
+	APF_CODEC_ALL=1 $(BIN)/python -m pytest --ignore=tests/sitl
 
 # against the real autopilots: PX4 SITL from $$PX4_SITL_DIR or ../shared/sitl/px4, ArduCopter SITL from
 # $$ARDUPILOT_SITL_DIR or ../shared/sitl/ardupilot
 sitl: $(STAMP) build
 	$(BIN)/python -m pytest tests/sitl -v
+	$(BIN)/python -m pytest --ignore=tests/sitl -m slow -v
 
 lint: $(STAMP)
 	$(BIN)/ruff check companion sim_bridge tests bench

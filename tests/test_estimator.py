@@ -60,6 +60,7 @@ def test_fault_events_come_within_half_a_second_and_name_the_right_motors(flown)
     assert text.startswith("motor 2 effectiveness 0.5") and " +/- " in text
 
 
+@pytest.mark.slow  # a 600 s mission (≈ 40 s): run by `make sitl` and `make test-all`
 def test_ten_minutes_without_a_fault_raise_no_event():
     ms, r, m = _flown(MISSIONS / "fault-free-10min.toml")
     assert m["fault_events"] == [] and all(ok for _, ok, _ in evaluate(m, r))

@@ -209,3 +209,13 @@ def test_the_offboard_run_directory_names_its_mission_and_its_clock(tmp_path):
     (conv,) = s["wrench"]["estimate_convergence"]
     assert conv["t_s"] == 15.0 and conv["settle_s"] < 2.0  # measured: 0.268 s
     assert s["planner"]["goal"].startswith("the recorded path")  # PX4's clock is not the mission's target clock
+
+
+def test_a_real_px4_ulog_with_a_mismatched_mission_warns_and_judges_nothing():
+    """pyulog's sample: a stock PX4 SITL quad (its own iris model) taking off; paper-px4's 0.55 kg vehicle
+    would need 1.41× the thrust the commands give: a mismatch, not four weak motors."""
+    r = replay(LOGS / "px4_quad_sitl_takeoff_pyulog_events.ulg", str(PAPER_PX4))
+    assert r.fit is not None and not r.fit.fits and 1.2 < 1.0 / r.fit.thrust_ratio < 1.6
+    assert r.wrench is None and not any(e.mode == "absolute" for e in r.per_flight)
+    (rel,) = [e for e in r.per_flight if e.mode == "relative"]
+    assert min(rel.rho) > 0.95 and rel.weakest is None and rel.windows >= 5

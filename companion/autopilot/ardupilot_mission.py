@@ -133,8 +133,8 @@ def fly_by_hand(ms: Mission, listen: tuple[str, int], setpoint: str = "position"
     on its estimate. Raises FlightError."""
     wall0 = time.monotonic()
     flown = sih_mission(ms)
-    log("companion: ArduCopter in GUIDED: obstacles are virtual to it, the mission's faults are the simulator's "
-        "(if any), figures from ArduCopter's estimate")  # fmt: skip
+    log("companion: ArduCopter in GUIDED: obstacles are virtual to it, figures from ArduCopter's estimate, fault "
+        "criteria not judged (the simulator's faults, if any, are not known here)")  # fmt: skip
     fl = ArduCopterGuided(flown, listen, tlog_path=tlog, log=log, setpoint=setpoint)
     try:
         mission_wall, mission_vehicle = fly_guided(fl, flown, log, heartbeat_timeout_s=heartbeat_timeout_s)

@@ -305,6 +305,7 @@ def _damage_warnings(damaged: list[DamagedRegion], few: int = 3) -> list[str]:
 
 # a vehicle clock going back by more than this: the vehicle restarted (a new boot)
 _REBOOT_BACK_US = 1_000_000
+_WRAP32 = 1 << 32
 
 
 def _vehicle_us(kind: str, msg) -> int | None:
@@ -403,6 +404,8 @@ def _read_part(log: TlogFile, path: str | Path, progress: Callable[[float], None
         us = _vehicle_us(kind, msg)
         if us is None:
             continue
+        if kind == "SERVO_OUTPUT_RAW" and boots:  # a uint32 µs stamp: it wraps every 71.6 min, no reboot
+            us += round((boots[-1][2] - us) / _WRAP32) * _WRAP32 if boots[-1][2] - us > _WRAP32 // 2 else 0
         if not boots or us < boots[-1][2] - _REBOOT_BACK_US:
             boots.append([ts, us, us])  # the vehicle's clock restarted: a new boot
             prev_armed = prev_mode = None

@@ -697,6 +697,9 @@ def cmd_offboard_ardupilot(a: argparse.Namespace, ms: Mission) -> int:
     except FlightError as e:
         print(f"companion: error: {e}", file=sys.stderr)
         return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"companion: stopped by a signal; recorded {tlog}", file=sys.stderr)
+        return signals.exit_code()
     checks = evaluate_autopilot(m, ms)
     passed = all(ok for _, ok, _ in checks)
     _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])

@@ -219,3 +219,14 @@ def test_a_real_px4_ulog_with_a_mismatched_mission_warns_and_judges_nothing():
     assert r.wrench is None and not any(e.mode == "absolute" for e in r.per_flight)
     (rel,) = [e for e in r.per_flight if e.mode == "relative"]
     assert min(rel.rho) > 0.95 and rel.weakest is None and rel.windows >= 5
+
+
+def test_px4s_own_ulog_of_the_session_finds_motor_3_and_flags_no_other():
+    r = replay(LOGS / "px4_sitl_offboard_session_motor3_filtered.ulg", str(PAPER_PX4))
+    assert r.log.format == "ulog" and r.fit.fits
+    s = summary(r)
+    wr = s["wrench"]
+    assert abs(wr["final"][2] - 0.6) < 0.1 and all(abs(wr["final"][i] - 1.0) < 0.05 for i in (0, 1, 3))
+    assert [text.split()[1] for _, text in wr["fault_events"]] == ["3"]  # measured: one, at 26.37 s (PX4 time)
+    for e in r.per_flight:
+        assert e.weakest == 3 and abs(e.rho[2] - 0.6) < 0.1 and all(abs(e.rho[i] - 1.0) < 0.05 for i in (0, 1, 3))

@@ -333,3 +333,22 @@ def test_ardupilot_options_are_refused_for_px4() -> None:
     assert r.returncode == 2
     want = "companion: error: --setpoint is for --autopilot ardupilot-sitl or ardupilot"
     assert r.stderr.strip().splitlines()[-1] == want
+
+
+def test_mission_run_with_the_instance_port_in_use_exits_2_before_starting_anything(tmp_path: Path) -> None:
+    src = tmp_path / "sitl"
+    src.mkdir()
+    for f in ("arducopter", "run-arducopter"):
+        (src / f).write_text("#!/bin/sh\nexit 1\n")
+    busy = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    busy.bind(("127.0.0.1", ap.mavlink_port(9)))
+    try:
+        r = subprocess.run([sys.executable, "-m", "companion.cli", "mission", "run", str(MISSION), "--autopilot",
+                            "ardupilot-sitl", "--instance", "9", "--ardupilot", str(src), "--out",
+                            str(tmp_path / "run")], capture_output=True, text=True, timeout=60)  # fmt: skip
+    finally:
+        busy.close()
+    assert r.returncode == 2
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("companion: error: udp 127.0.0.1:14640 (ArduCopter instance 9's MAVLink): "), last
+    assert not (tmp_path / "run" / "arducopter-work" / "arducopter.out").exists()  # nothing was started

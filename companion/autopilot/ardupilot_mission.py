@@ -59,6 +59,20 @@ def _figures(rec: FlightRecord) -> dict:
     return out
 
 
+def _client(ms: Mission, opt: AutopilotOptions, tlog: str, log) -> ArduCopterGuided:
+    """The GUIDED client listening where ArduCopter instance N sends (before anything is started:
+    a port in use is a usage error, CannotFly, exit 2)."""
+    from companion.autopilot.orchestrate import CannotFly
+
+    port = ap.mavlink_port(opt.instance)
+    try:
+        return ArduCopterGuided(ms, ("127.0.0.1", port), tlog_path=tlog, log=(lambda s: None) if opt.quiet else log,
+                                takeoff_alt_m=opt.takeoff_alt_m, setpoint=opt.setpoint)  # fmt: skip
+    except OSError as e:
+        raise CannotFly(f"udp 127.0.0.1:{port} (ArduCopter instance {opt.instance}'s MAVLink): {e.strerror}; "
+                        "another instance there? pick --instance N") from None  # fmt: skip
+
+
 def fly_guided(fl: ArduCopterGuided, ms: Mission, log=print, quiet: bool = False,
                heartbeat_timeout_s: float = 60.0) -> tuple[float, float]:  # fmt: skip
     """The GUIDED phases in order; returns (mission wall s, mission vehicle s)."""
@@ -98,9 +112,7 @@ def fly_ardupilot_sitl(ms: Mission, opt: AutopilotOptions, log=print) -> tuple[d
         extra = ("--serial1", f"udpclient:{opt.gcs[0]}:{opt.gcs[1]}")
     wall0 = time.monotonic()
     tlog = str(out / "session.tlog")
-    fl = ArduCopterGuided(flown, ("127.0.0.1", ap.mavlink_port(opt.instance)), tlog_path=tlog,
-                          log=(lambda s: None) if opt.quiet else log, takeoff_alt_m=opt.takeoff_alt_m,
-                          setpoint=opt.setpoint)  # fmt: skip
+    fl = _client(flown, opt, tlog, log)
     proc = None
     try:
         proc = ap.start(src, opt.ardupilot_model, opt.instance, work, dict(opt.ardupilot_params) or None,
@@ -203,9 +215,7 @@ def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=pri
         extra = ("--serial1", f"udpclient:{opt.gcs[0]}:{opt.gcs[1]}")
     tlog = str(out / "session.tlog")
     wall0 = time.monotonic()
-    fl = ArduCopterGuided(ms, ("127.0.0.1", ap.mavlink_port(opt.instance)), tlog_path=tlog,
-                          log=(lambda s: None) if opt.quiet else log, takeoff_alt_m=opt.takeoff_alt_m,
-                          setpoint=opt.setpoint)  # fmt: skip
+    fl = _client(ms, opt, tlog, log)
     if opt.estimate:
         from companion.estimation.live import LiveEstimator
 

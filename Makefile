@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+BENCH_STAMP := $(VENV)/.bench-stamp
 OUT    ?= out
 
 .PHONY: demo test test-all lint bench compare clean build browser sitl
@@ -41,7 +42,8 @@ browser:
 # clock (marker realtime) alone. Long scenarios (marker slow) run in `make sitl`; `make test-all`
 # runs everything in one process, the codec properties over every message class included.
 PYTEST_WORKERS ?= 2
-test: $(STAMP) build lint browser
+# the bench extra too: tests/test_bench.py runs the rotorpy comparison's code once (--quick)
+test: $(STAMP) $(BENCH_STAMP) build lint browser
 	$(BIN)/python -m pytest --ignore=tests/sitl -m "not slow and not realtime" -n $(PYTEST_WORKERS) --dist loadgroup
 	$(BIN)/python -m pytest --ignore=tests/sitl -m "realtime and not slow"
 
@@ -58,7 +60,6 @@ lint: $(STAMP)
 	$(BIN)/ruff check companion sim_bridge tests bench
 
 # the bench extra (rotorpy, the simulator compared against) on top of the test install
-BENCH_STAMP := $(VENV)/.bench-stamp
 $(BENCH_STAMP): $(STAMP) pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,bench]'
 	@touch $(BENCH_STAMP)

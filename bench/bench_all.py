@@ -48,6 +48,8 @@ import bench_px4  # noqa: E402
 import bench_replay  # noqa: E402
 import bench_rotorpy  # noqa: E402  (rotorpy itself is imported only by its row)
 import bench_rss  # noqa: E402
+from targets import limit  # noqa: E402  (every target's one source)
+from targets import text as target_text  # noqa: E402
 
 from companion.mission.schema import load_mission  # noqa: E402
 
@@ -114,7 +116,8 @@ def group(name: str):
 def _tick(ctx: Context) -> list[Row]:
     ctx.progress("controller tick")
     meds, p99s = bench_core.bench_tick(ctx.paper, n=1000 if ctx.quick else 5000, repeats=ctx.reps(7))
-    r = at_most("controller_tick_us", "controller tick", "µs", meds, 25.0, note="paper gains, APF every tick")
+    r = at_most("controller_tick_us", "controller tick", "µs", meds, limit("controller_tick_us"),
+                note="paper gains, APF every tick")  # fmt: skip
     r.p99 = statistics.median(p99s)
     r.extra["p99_runs"] = p99s
     return [r]
@@ -124,14 +127,14 @@ def _tick(ctx: Context) -> list[Row]:
 def _step(ctx: Context) -> list[Row]:
     ctx.progress("physics step")
     runs = bench_core.bench_step(ctx.paper, n=2000 if ctx.quick else 20000, repeats=ctx.reps(7))
-    return [at_most("physics_step_us", "physics step (RK4, 1 kHz)", "µs", runs, 20.0)]
+    return [at_most("physics_step_us", "physics step (RK4, 1 kHz)", "µs", runs, limit("physics_step_us"))]
 
 
 @group("estimator")
 def _estimator(ctx: Context) -> list[Row]:
     ctx.progress("wrench estimator (flies the paper mission once for its states)")
     runs = bench_core.bench_estimator(ctx.paper, n=2000 if ctx.quick else 20000, repeats=ctx.reps(7))
-    return [at_most("estimator_update_us", "wrench estimator update", "µs", runs, 20.0)]
+    return [at_most("estimator_update_us", "wrench estimator update", "µs", runs, limit("estimator_update_us"))]
 
 
 @group("mission")
@@ -139,7 +142,7 @@ def _mission(ctx: Context) -> list[Row]:
     n = ctx.reps(5)
     ctx.progress(f"in-process paper mission ×{n}")
     runs = bench_core.bench_mission(ctx.paper, repeats=n)
-    return [at_least("paper_in_process_rtf", "paper mission, in-process", "×", runs, 100.0,
+    return [at_least("paper_in_process_rtf", "paper mission, in-process", "×", runs, limit("paper_in_process_rtf"),
                      note=f"{min(runs):.0f}–{max(runs):.0f}× over runs")]  # fmt: skip
 
 
@@ -225,7 +228,7 @@ def _campaign(ctx: Context) -> list[Row]:
     note = f"2 workers; {ok}/{runs} succeed; same rows as one by one: {same}"
     return [
         at_most("campaign_batch_wall_s", f"{runs} × 40 s campaign, batch simulator", "s", [wb],
-                60.0 if runs == 1000 else None, note=note),  # the target is for 1,000 runs
+                limit("campaign_batch_wall_s") if runs == 1000 else None, note=note),  # for 1,000 runs
         Row("campaign_one_by_one_wall_s", "  the same one by one", "s", wo, note="2 workers"),
         Row("campaign_one_by_one_vs_batch", "  one by one / batch", "", wo / wb),
     ]  # fmt: skip
@@ -235,7 +238,7 @@ def _campaign(ctx: Context) -> list[Row]:
 def _udp(ctx: Context) -> list[Row]:
     rtfs, e2e, splits = bench_link.measure(ctx.paper, ctx.reps(3), progress=ctx.progress)
     med_e2e = statistics.median(e2e)
-    r = at_least("paper_udp_lockstep_rtf", "paper mission, UDP lockstep", "×", rtfs, 30.0,
+    r = at_least("paper_udp_lockstep_rtf", "paper mission, UDP lockstep", "×", rtfs, limit("paper_udp_lockstep_rtf"),
                  note=f"end to end with sim-bridge start-up {med_e2e:.0f}×")  # fmt: skip
     r.extra = {"end_to_end_rtf": med_e2e, "end_to_end_runs": e2e,
                "split_us": {k: statistics.median(s[k] for s in splits) for k in splits[0]}}  # fmt: skip
@@ -258,51 +261,89 @@ def _px4(ctx: Context) -> list[Row]:
 
 @group("replay")
 def _replay(ctx: Context) -> list[Row]:
+    """Two comparisons on the same tlog, measured in the same run: replay's whole pipeline
+    (framing, CRC, vehicle detection, state path, estimator) against pymavlink decoding
+    every message; and the like-for-like one, both decoding every message
+    (bench_replay_decode.py: TlogFile frames, checks and decodes every record)."""
+    import bench_replay_decode
+
     n = ctx.reps(5)
-    ctx.progress(f"replay against pymavlink's raw read ×{n}")
+    ctx.progress(f"replay against pymavlink decoding every message ×{n}")
     raw, rep, n_raw, n_rep = bench_replay.measure(bench_replay.LOG, n)
     ratios = [b / a for a, b in zip(raw, rep)]
     mr, mp = statistics.median(raw), statistics.median(rep)
     ratio = statistics.median(ratios)
+    ctx.progress(f"decode every message: companion TlogFile and pymavlink ×{n}")
+    ref, mine, n_ref, n_mine = [], [], 0, 0
+    for _ in range(n):
+        t0 = time.perf_counter()
+        n_ref = bench_replay_decode.pymavlink_all(bench_replay.LOG)
+        ref.append(n_ref / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        n_mine = bench_replay_decode.companion_all(bench_replay.LOG)
+        mine.append(n_mine / (time.perf_counter() - t0))
+    dec = [b / a for a, b in zip(ref, mine)]
+    dratio = statistics.median(dec)
+    lim, dlim = limit("replay_vs_pymavlink"), limit("replay_decode_vs_pymavlink")
     return [
-        Row("replay_msgs_per_s", "replay (real ArduCopter tlog)", "msg/s", mp, runs=rep,
+        Row("replay_msgs_per_s", "replay pipeline (real ArduCopter tlog)", "msg/s", mp, runs=rep,
             note=f"{n_rep} valid messages"),
-        Row("pymavlink_raw_msgs_per_s", "  pymavlink raw read, same log", "msg/s", mr, runs=raw,
+        Row("pymavlink_raw_msgs_per_s", "  pymavlink decoding every message, same log", "msg/s", mr, runs=raw,
             note=f"{n_raw} valid messages"),
-        Row("replay_vs_pymavlink", "  replay / pymavlink", "", ratio, target="≥ 0.8", ratio=ratio / 0.8,
-            passed=ratio >= 0.8, runs=ratios),
+        Row("replay_vs_pymavlink", "  replay pipeline / pymavlink", "", ratio,
+            target=target_text("replay_vs_pymavlink"), ratio=ratio / lim, passed=ratio >= lim, runs=ratios),
+        Row("tlog_decode_all_msgs_per_s", "companion decoding every message (TlogFile)", "msg/s",
+            statistics.median(mine), runs=mine, note=f"{n_mine} decoded"),
+        Row("pymavlink_decode_all_msgs_per_s", "  pymavlink decoding every message", "msg/s", statistics.median(ref),
+            runs=ref, note=f"{n_ref} decoded"),
+        Row("replay_decode_vs_pymavlink", "  companion / pymavlink, both decoding all", "", dratio,
+            target=target_text("replay_decode_vs_pymavlink"), ratio=dratio / dlim, passed=dratio >= dlim, runs=dec),
     ]  # fmt: skip
 
 
 @group("rotorpy")
 def _rotorpy(ctx: Context) -> list[Row]:
+    """rotorpy twice: as shipped (its adaptive RK45 per step, what a user runs) and its own
+    dynamics stepped by the fixed RK4 ours uses, at the same rate (the like-for-like row).
+    A ratio passes only when ours is faster and both flights fly the task
+    (bench_rotorpy.ERROR_BOUND_M on the tracking error)."""
     try:
         import rotorpy  # noqa: F401
     except ImportError:
-        return [Row("rotorpy", "rotorpy comparison", "×", None,
+        return [Row("rotorpy", "rotorpy comparison", "×", None, passed=False,
                     note="not run: rotorpy is not installed (pip install -e '.[bench]'; make bench does)")]  # fmt: skip
     duration = 4.0 if ctx.quick else bench_rotorpy.DURATION_S
-    sims = ("ours", "rotorpy") if ctx.quick else tuple(bench_rotorpy.FLYERS)
+    base = ("ours", "rotorpy", "rotorpy-rk4")
+    sims = base if ctx.quick else base + ("rotorpy-simulate",)
     res = bench_rotorpy.measure(duration_s=duration, repeats=ctx.reps(3), sims=sims, progress=ctx.progress)
+    bound = bench_rotorpy.ERROR_BOUND_M
     rows = []
     for rate, r in res.items():
         tag = "1 kHz" if rate == "1000" else f"{rate} Hz"
         key = f"circle_{rate}hz"
 
         def err(d: dict) -> str:
-            return f"RMS err {d['rms_err_m'] * 100:.1f} cm, max {d['max_err_m'] * 100:.1f} cm"
+            ok = "" if bench_rotorpy.flies_the_task(d) else " OVER the bound"
+            return f"RMS err {d['rms_err_m'] * 100:.1f} cm, max {d['max_err_m'] * 100:.1f} cm{ok}"
 
-        rows.append(Row(f"{key}_rotorpy_rtf", f"hover+circle {tag}: rotorpy", "×", r["rotorpy"]["rtf"],
-                        runs=r["rotorpy"]["rtfs"], note=err(r["rotorpy"]) + " (its loop)"))  # fmt: skip
+        rows.append(Row(f"{key}_rotorpy_rtf", f"hover+circle {tag}: rotorpy as shipped", "×", r["rotorpy"]["rtf"],
+                        runs=r["rotorpy"]["rtfs"], note=err(r["rotorpy"]) + " (solve_ivp RK45 per step)"))
+        rows.append(Row(f"{key}_rotorpy_rk4_rtf", "  rotorpy's dynamics, fixed RK4 (like for like)", "×",
+                        r["rotorpy-rk4"]["rtf"], runs=r["rotorpy-rk4"]["rtfs"], note=err(r["rotorpy-rk4"])))
         if "rotorpy-simulate" in r:
             s = r["rotorpy-simulate"]
             rows.append(Row(f"{key}_rotorpy_simulate_rtf", "  rotorpy via simulate()", "×", s["rtf"], runs=s["rtfs"],
-                            note="with its IMU, mocap, estimator"))  # fmt: skip
+                            note="with its IMU, mocap, estimator"))
         o = r["ours"]
-        rows.append(Row(f"{key}_ours_rtf", "  ours (plant + Controller)", "×", o["rtf"], target="> rotorpy",
-                        ratio=r["ratio"], passed=r["ratio"] > 1.0, runs=o["rtfs"], note=err(o),
-                        extra={"duration_s": duration}))  # fmt: skip
-    return rows
+        rows.append(Row(f"{key}_ours_rtf", "  ours (plant RK4 + Controller)", "×", o["rtf"], runs=o["rtfs"],
+                        note=err(o), extra={"duration_s": duration, "error_bound_m": bound}))
+        rows.append(Row(f"{key}_ours_vs_rotorpy", "  ours / rotorpy as shipped", "", r["ratio"],
+                        target=target_text("rotorpy_ratio") + ", errors in bound", ratio=r["ratio"],
+                        passed=r["passes"]))
+        rows.append(Row(f"{key}_ours_vs_rotorpy_rk4", "  ours / rotorpy RK4", "", r["ratio_rk4"],
+                        target=target_text("rotorpy_ratio") + ", errors in bound", ratio=r["ratio_rk4"],
+                        passed=r["passes_rk4"]))
+    return rows  # fmt: skip
 
 
 @group("rss")
@@ -312,9 +353,10 @@ def _rss(ctx: Context) -> list[Row]:
     runs = bench_rss.measure_isolated(bench_rss.PAPER, n)
     floor = max(runs["floor_mb"])
     rows = [
-        at_most("rss_companion_run_mb", "peak RSS, companion run (direct)", "MB", runs["companion_mb"], 120.0,
-                note=f"max {max(runs['companion_mb']):.1f} MB; paper mission, lockstep"),
-        at_most("rss_sim_bridge_mb", "peak RSS, sim-bridge serve", "MB", runs["sim_bridge_mb"], 120.0,
+        at_most("rss_companion_run_mb", "peak RSS, companion run (direct)", "MB", runs["companion_mb"],
+                limit("rss_mb"), note=f"max {max(runs['companion_mb']):.1f} MB; paper mission, lockstep"),
+        at_most("rss_sim_bridge_mb", "peak RSS, sim-bridge serve", "MB", runs["sim_bridge_mb"],
+                limit("rss_mb"),
                 note=f"max {max(runs['sim_bridge_mb']):.1f} MB; floor {floor:.0f} MB (the measuring process)",
                 extra={"floor_mb": floor}),
     ]  # fmt: skip
@@ -322,10 +364,11 @@ def _rss(ctx: Context) -> list[Row]:
         ctx.progress("peak RSS over the 10-minute mission (fault-free-10min.toml) ×1")
         long = bench_rss.measure_isolated(bench_rss.LONG, 1, timeout_s=900.0)
         rows += [
-            at_most("rss_companion_run_10min_mb", "  companion run, 10-min mission", "MB", long["companion_mb"], 120.0,
+            at_most("rss_companion_run_10min_mb", "  companion run, 10-min mission", "MB", long["companion_mb"],
+                    limit("rss_mb"),
                     note="fault-free-10min.toml, one run"),
             at_most("rss_sim_bridge_10min_mb", "  sim-bridge serve, 10-min mission", "MB", long["sim_bridge_mb"],
-                    120.0, note="fault-free-10min.toml, one run"),
+                    limit("rss_mb"), note="fault-free-10min.toml, one run"),
         ]  # fmt: skip
     return rows
 

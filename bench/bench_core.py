@@ -2,7 +2,7 @@
 
 Prints medians over repeats (the machines are noisy) and the ratio to each
 target; `--json PATH` writes the figures for comparison over time.
-Targets (issue #2): tick ≤ 50 µs, step ≤ 20 µs, mission ≥ 50× real time.
+Targets: bench/targets.py, the one source bench_all.py's table reads too.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ import json
 import statistics
 import time
 from pathlib import Path
+
+from targets import limit, text
 
 from companion.controller import Controller
 from companion.mission.runner import run_mission
@@ -102,11 +104,15 @@ def main() -> None:
     rtfs = bench_mission(ms, repeats=1 if a.quick else 5)
     rtf = statistics.median(rtfs)
     rows = [
-        ("controller tick median", f"{tick:.1f} µs", "≤ 50 µs", 50.0 / tick),
+        ("controller tick median", f"{tick:.1f} µs", text("controller_tick_us") + " µs",
+         limit("controller_tick_us") / tick),
         ("controller tick p99", f"{tick99:.1f} µs", "", None),
-        ("physics step (RK4) median", f"{step:.1f} µs", "≤ 20 µs", 20.0 / step),
-        ("wrench estimator update", f"{est:.1f} µs", "≤ 20 µs", 20.0 / est),
-        ("paper mission in-process", f"{rtf:.1f}× real time", "≥ 50×", rtf / 50.0),
+        ("physics step (RK4) median", f"{step:.1f} µs", text("physics_step_us") + " µs",
+         limit("physics_step_us") / step),
+        ("wrench estimator update", f"{est:.1f} µs", text("estimator_update_us") + " µs",
+         limit("estimator_update_us") / est),
+        ("paper mission in-process", f"{rtf:.1f}× real time", text("paper_in_process_rtf") + "×",
+         rtf / limit("paper_in_process_rtf")),
         ("  (range over runs)", f"{min(rtfs):.1f}–{max(rtfs):.1f}×", "", None),
     ]
     print(f"{'figure':28s} {'value':18s} {'target':8s} ratio (≥ 1 meets)")

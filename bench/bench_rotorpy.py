@@ -18,14 +18,21 @@ and our linear drag K both zero), unsaturated. Control and physics run at the sa
   `solve_ivp` RK45 over each step, as by default) flown by its `SE3Control` (rotorpy's
   gains) on this trajectory, in a minimal loop `controller.update → vehicle.step`. The
   same flight through rotorpy's `simulate()` (what `Environment.run` calls: it also runs
-  its IMU, motion-capture and estimator models each step) is timed too.
+  its IMU, motion-capture and estimator models each step) is timed too. This is rotorpy as
+  a user runs it.
+- **rotorpy, RK4**: the same `Multirotor` dynamics (its `_s_dot_fn`: rotor speeds, wrench,
+  rigid body), aero off (its coefficients are zero here anyway), advanced by one classical
+  RK4 step per control period, the integration ours does, with `step()`'s own clipping,
+  quaternion renormalisation and ground handling, by the same `SE3Control`. The like-for-like
+  row: the same integration work per step, so the ratio measures the code, not the solver.
 - **ours**: `sim_bridge.dynamics.QuadrotorPlant` (one RK4 step per control period) flown
   by the companion's whole `Controller` (APF reference with no obstacles, position loop,
   adaptive backstepping FTC, allocation, wrench estimator) with the shipped realistic gains
   (configs/gains/realistic.toml: the ideal set's k4·dt would exceed 1 at 100 Hz).
 
 Real-time factor = simulated seconds / wall seconds of the loop (median over repeats).
-Tracking error |p − p_ref| (RMS and max over the flight) shows that both really fly it.
+Tracking error |p − p_ref| (RMS and max over the flight) shows that each really flies it: a
+speed ratio counts only where every flight's error is within ERROR_BOUND_M (`passes`).
 """
 
 from __future__ import annotations
@@ -58,6 +65,9 @@ RAMP_S = 1.0
 DURATION_S = 15.0
 MOTOR_TAU_S = 0.005
 RATES_HZ = (100.0, 1000.0)
+# a flight counts as flying the task when its tracking error stays within these (measured:
+# ours 1–3 cm RMS, rotorpy's SE3Control 1–6 cm; a diverged or lagging flight is metres off)
+ERROR_BOUND_M = {"rms": 0.10, "max": 0.25}
 
 Vec3 = tuple[float, float, float]
 
@@ -173,7 +183,7 @@ class _RotorpyTrajectory:
                 "x_ddddot": self.zero, "yaw": 0.0, "yaw_dot": 0.0, "yaw_ddot": 0.0}  # fmt: skip
 
 
-def _rotorpy_setup():
+def _rotorpy_setup(aero: bool = True):
     import numpy as np
     from rotorpy.controllers.quadrotor_control import SE3Control
     from rotorpy.vehicles.multirotor import Multirotor
@@ -182,7 +192,7 @@ def _rotorpy_setup():
     w_hover = math.sqrt(qp["mass"] * 9.81 / 4.0 / qp["k_eta"])
     x0 = {"x": np.array(reference(0.0)[0]), "v": np.zeros(3), "q": np.array([0.0, 0.0, 0.0, 1.0]),
           "w": np.zeros(3), "wind": np.zeros(3), "rotor_speeds": np.full(4, w_hover)}  # fmt: skip
-    return Multirotor(qp, initial_state=x0), SE3Control(qp), _RotorpyTrajectory(), x0
+    return Multirotor(qp, initial_state=x0, aero=aero), SE3Control(qp), _RotorpyTrajectory(), x0
 
 
 def fly_rotorpy(rate_hz: float, duration_s: float = DURATION_S) -> Flight:
@@ -204,6 +214,47 @@ def fly_rotorpy(rate_hz: float, duration_s: float = DURATION_S) -> Flight:
         state = vehicle.step(state, control, dt)
     wall = perf() - t0
     return Flight("rotorpy", rate_hz, duration_s, wall, *_errors(errs))
+
+
+def _rk4_step(vehicle, state: dict, control: dict, dt: float) -> dict:
+    """rotorpy's Multirotor.step with its solve_ivp replaced by one RK4 step of the same
+    derivative (`_s_dot_fn`); clipping, renormalisation and the ground as in step()."""
+    import numpy as np
+
+    cmd = np.clip(vehicle.get_cmd_motor_speeds(state, control), vehicle.rotor_speed_min, vehicle.rotor_speed_max)
+    f = vehicle._s_dot_fn
+    s = vehicle._pack_state(state)
+    k1 = f(0.0, s, cmd)
+    k2 = f(0.5 * dt, s + 0.5 * dt * k1, cmd)
+    k3 = f(0.5 * dt, s + 0.5 * dt * k2, cmd)
+    k4 = f(dt, s + dt * k3, cmd)
+    out = vehicle._unpack_state(s + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+    out["q"] = out["q"] / np.linalg.norm(out["q"])
+    if getattr(vehicle, "_enable_ground", False) and vehicle._on_ground(out):
+        out = vehicle._handle_vehicle_on_ground(out)
+    out["rotor_speeds"] = np.clip(out["rotor_speeds"], vehicle.rotor_speed_min, vehicle.rotor_speed_max)
+    return out
+
+
+def fly_rotorpy_rk4(rate_hz: float, duration_s: float = DURATION_S) -> Flight:
+    """rotorpy's dynamics (aero off) and SE3Control, one fixed RK4 step per control period."""
+    import copy
+
+    vehicle, ctrl, traj, x0 = _rotorpy_setup(aero=False)
+    state = copy.deepcopy(x0)
+    dt = 1.0 / rate_hz
+    n = int(round(duration_s * rate_hz))
+    errs = []
+    perf = time.perf_counter
+    t0 = perf()
+    for k in range(n):
+        t = k * dt
+        flat = traj.update(t)
+        errs.append(math.dist(state["x"].tolist(), flat["x"].tolist()))
+        control = ctrl.update(t, state, flat)
+        state = _rk4_step(vehicle, state, control, dt)
+    wall = perf() - t0
+    return Flight("rotorpy-rk4", rate_hz, duration_s, wall, *_errors(errs))
 
 
 def fly_rotorpy_simulate(rate_hz: float, duration_s: float = DURATION_S) -> Flight:
@@ -231,7 +282,13 @@ def fly_rotorpy_simulate(rate_hz: float, duration_s: float = DURATION_S) -> Flig
     return Flight("rotorpy-simulate", rate_hz, float(t[-1] + dt), wall, *_errors(errs))
 
 
-FLYERS = {"ours": fly_ours, "rotorpy": fly_rotorpy, "rotorpy-simulate": fly_rotorpy_simulate}
+FLYERS = {"ours": fly_ours, "rotorpy": fly_rotorpy, "rotorpy-rk4": fly_rotorpy_rk4,
+          "rotorpy-simulate": fly_rotorpy_simulate}  # fmt: skip
+
+
+def flies_the_task(d: dict) -> bool:
+    """Within ERROR_BOUND_M: the flight really flew the hover and the circle."""
+    return d["rms_err_m"] <= ERROR_BOUND_M["rms"] and d["max_err_m"] <= ERROR_BOUND_M["max"]
 
 
 def measure(rates=RATES_HZ, duration_s: float = DURATION_S, repeats: int = 3, sims=tuple(FLYERS),
@@ -250,8 +307,13 @@ def measure(rates=RATES_HZ, duration_s: float = DURATION_S, repeats: int = 3, si
             rtfs = [f.rtf for f in flights]
             row[sim] = {"rtf": statistics.median(rtfs), "rtfs": rtfs, "rms_err_m": flights[-1].rms_err_m,
                         "max_err_m": flights[-1].max_err_m}  # fmt: skip
-        if "ours" in row and "rotorpy" in row:
-            row["ratio"] = row["ours"]["rtf"] / row["rotorpy"]["rtf"]
+        for other in ("rotorpy", "rotorpy-rk4"):
+            if "ours" in row and other in row:
+                key = "ratio" if other == "rotorpy" else "ratio_rk4"
+                row[key] = row["ours"]["rtf"] / row[other]["rtf"]
+                # a speed-up counts only where both flights fly the task
+                row[f"passes{key.removeprefix('ratio')}"] = (row[key] > 1.0 and flies_the_task(row["ours"])
+                                                              and flies_the_task(row[other]))  # fmt: skip
         out[f"{rate:g}"] = row
     return out
 
@@ -262,12 +324,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=DURATION_S, help="simulated seconds (hover 2 s, then circle)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-simulate", action="store_true", help="skip the rotorpy simulate() timing")
+    ap.add_argument("--quick", action="store_true",
+                    help="one 3 s run of each loop at 100 Hz: the code runs, the figures are rough")
     ap.add_argument("--json", metavar="PATH")
     a = ap.parse_args()
+    if a.quick:
+        a.rates, a.duration, a.repeats, a.no_simulate = [100.0], 3.0, 1, True
     if a.duration <= HOVER_S or a.repeats < 1 or any(r <= 0 for r in a.rates):
         print("bench_rotorpy: error: --duration must exceed 2 s, --repeats and --rates be positive", file=sys.stderr)
         sys.exit(2)
-    sims = ("ours", "rotorpy") if a.no_simulate else tuple(FLYERS)
+    sims = ("ours", "rotorpy", "rotorpy-rk4") if a.no_simulate else tuple(FLYERS)
     res = measure(a.rates, a.duration, a.repeats, sims, progress=lambda s: print(f"  {s}", file=sys.stderr))
     print(f"hover-and-circle, {a.duration:g} s simulated, RTF median of {a.repeats}")
     print(f"{'rate':>7s}  {'simulator':18s} {'RTF':>8s} {'RMS err':>9s} {'max err':>9s}")
@@ -275,7 +341,10 @@ def main() -> None:
         for sim in sims:
             r = row[sim]
             print(f"{rate:>5s}Hz  {sim:18s} {r['rtf']:7.2f}× {r['rms_err_m']:8.3f}m {r['max_err_m']:8.3f}m")
-        print(f"{'':7s}  ours / rotorpy     {row['ratio']:7.1f}")
+        for key, other in (("ratio", "rotorpy"), ("ratio_rk4", "rotorpy-rk4")):
+            verdict = "PASS" if row[f"passes{key.removeprefix('ratio')}"] else "FAIL"
+            print(f"{'':7s}  ours / {other:11s} {row[key]:7.1f}  {verdict} (faster, both within "
+                  f"{ERROR_BOUND_M['rms']:g} m RMS / {ERROR_BOUND_M['max']:g} m max)")  # fmt: skip
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
 

@@ -95,3 +95,24 @@ def test_peak_rss_of_both_programs_on_a_short_flight() -> None:
         (mb,) = runs[key]
         assert floor < mb < 120.0, (key, mb)  # above the floor: their own memory, numpy and all
         assert mb > 25.0  # numpy alone is ≈ 15 MB over a bare interpreter
+
+
+def test_rotorpy_bench_runs_both_rotorpy_rows_once() -> None:
+    """bench_rotorpy.py --quick: rotorpy as shipped and rotorpy's dynamics under our fixed
+    RK4, beside ours; each must fly the task (make test installs the bench extra for this)."""
+    import pytest
+
+    pytest.importorskip("rotorpy", reason="the bench extra (pip install -e '.[bench]'; make test installs it)")
+    res = bench_rotorpy.measure(rates=(100.0,), duration_s=3.0, repeats=1, sims=("ours", "rotorpy", "rotorpy-rk4"))
+    row = res["100"]
+    for sim in ("ours", "rotorpy", "rotorpy-rk4"):
+        assert bench_rotorpy.flies_the_task(row[sim]), (sim, row[sim])
+        assert row[sim]["rtf"] > 0.0
+    # the same dynamics and controller: RK4 and RK45 fly the same path to within a millimetre
+    assert abs(row["rotorpy"]["max_err_m"] - row["rotorpy-rk4"]["max_err_m"]) < 1e-3
+    assert row["rotorpy-rk4"]["rtf"] > row["rotorpy"]["rtf"]  # one RK4 step is less work than RK45's
+    assert row["passes"] is (row["ratio"] > 1.0) and row["passes_rk4"] is (row["ratio_rk4"] > 1.0)
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "bench_rotorpy.py"), "--quick"], capture_output=True,
+                       text=True, cwd=ROOT, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "rotorpy-rk4" in r.stdout and r.stdout.count("ours / rotorpy") == 2

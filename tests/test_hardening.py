@@ -178,15 +178,16 @@ def key_file(tmp_path):
     return k
 
 
-def _spoofer(signed_key: bytes | None = None):
-    """A MAVLink 1/191 (the companion's ids) that commands full thrust on motor 1."""
+def _spoofer(signed_key: bytes | None = None, controls: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)):
+    """A MAVLink 1/191 (the companion's ids) that commands full thrust on motor 1 (or other
+    controls)."""
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
     if signed_key is not None:
         mav.signing.secret_key = signed_key  # not the link's key
         mav.signing.sign_outgoing = True
 
     def spoof(time_usec: int) -> bytes:
-        return mavlink.MAVLink_hil_actuator_controls_message(time_usec, [1.0, 0.0, 0.0, 0.0] + [0.0] * 12, 128,
+        return mavlink.MAVLink_hil_actuator_controls_message(time_usec, list(controls) + [0.0] * 12, 128,
                                                              1).pack(mav)  # fmt: skip
 
     return spoof
@@ -204,10 +205,10 @@ def _spoof_from_elsewhere(px):
     tx.close()
 
 
-def _spoof_through_the_proxy(px, signed_key: bytes | None = None):
+def _spoof_through_the_proxy(px, signed_key: bytes | None = None, controls: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)):
     """An attacker on the peer's path: for every batch sim-bridge sends, a spoofed answer
     with that batch's time races the companion's real one (and arrives first)."""
-    spoof = _spoofer(signed_key)
+    spoof = _spoofer(signed_key, controls)
 
     def tap(direction: str, data: bytes) -> None:
         msgid = data[7] | (data[8] << 8) | (data[9] << 16) if len(data) > 18 and data[0] == 0xFD else None
@@ -225,8 +226,14 @@ def test_spoofed_actuators_from_a_foreign_address_are_ignored(clean):
 
 def test_spoofs_through_the_peers_path_take_effect_unsigned_and_not_signed(clean, key_file):
     ms = load_mission(PAPER)
-    unsigned = run_mission_udp(ms, proxy={}, during=_spoof_through_the_proxy)
+    # unsigned, the spoof commands hover thrust: full thrust on one motor tumbles the vehicle past
+    # the companion's body-rate bound (100 rad/s), every state is then refused, and sim-bridge,
+    # stepped by the spoofs alone, goes on: that stretch is fixed in simulated time, so on a loaded
+    # machine it outlasted the companion's 5 s wall-clock state timeout ("no state from the simulator")
+    hover = tuple(encode_commands([ms.vehicle.m * ms.vehicle.g / 4] * 4, ms.vehicle))
+    unsigned = run_mission_udp(ms, proxy={}, during=lambda px: _spoof_through_the_proxy(px, controls=hover))
     assert not np.array_equal(unsigned.log["p"], clean.log["p"])  # without signing the spoof flies the vehicle
+    assert unsigned.link["companion"]["proxy"]["injected"][TO_SERVER] > 2900
     signed_clean = run_mission_udp(ms, signing_key=str(key_file))
     signed = run_mission_udp(ms, signing_key=str(key_file), proxy={},
                              during=lambda px: _spoof_through_the_proxy(px, signed_key=bytes(32)))  # fmt: skip

@@ -232,3 +232,14 @@ def test_collision_is_detected_when_flying_into_an_obstacle():
     assert len(world.collisions) == 1
     c = world.collisions[0]
     assert 2.5 <= c.position[0] <= 2.6 and 0.45 < c.t < 0.55
+
+
+def test_paper_at_1khz_meets_the_papers_z3_and_reaches_6e_4_in_z4():
+    """paper-1khz.toml: the FTC at 1 kHz with doubled gains. The paper's |z3| ≤ 1e-3 m in
+    [30, 35] s holds (2.1e-4 m); its |z4| ≤ 1e-4 is not reached (6.2e-4, the file says why),
+    and the wrench estimate's row in [5, 20] s fails at this rate: the only two failures."""
+    r, m = flown(ROOT / "configs" / "missions" / "paper-1khz.toml", "improved")
+    late = m["fault_windows"][1]
+    assert late["max_z3_m"] <= 2.5e-4 and late["max_z4"] < 7e-4, late
+    assert late["max_z4"] < 0.25 * flown(PAPER, "improved")[1]["fault_windows"][1]["max_z4"]  # 250 Hz: 2.96e-3
+    assert _failed(r, m) == ["estimate within 0.05 of ρ from 0.5 s after 5 s", "max |z4| ≤ 0.0001 in [30, 35] s"]

@@ -360,8 +360,10 @@ def _judge(m: dict[str, Any], r: RunResult) -> None:
     m["checks"] = [{"check": n, "passed": ok, "value": d} for n, ok, d in checks]
 
 
-def print_verdicts(results: dict[str, dict[str, Any]]) -> None:
-    """One line per variant: PASS, or FAIL with each criterion it failed and its value."""
+def print_verdicts(results: dict[str, dict[str, Any]], shown: int = 3) -> None:
+    """One line per variant: PASS, or FAIL with the first `shown` criteria it failed (in the
+    mission's order: safety, trap, tracking, estimate, fault windows) and their values; the
+    JSON (--json) has every check."""
     width = max(len(v) for v in results)
     for v, m in results.items():
         failed = [c for c in m["checks"] if not c["passed"]]
@@ -369,8 +371,9 @@ def print_verdicts(results: dict[str, dict[str, Any]]) -> None:
         if not failed:
             print(f"  {v.ljust(width)}  PASS  all {n} criteria")
         else:
-            what = "; ".join(f"{c['check']} ({c['value']})" for c in failed)
-            print(f"  {v.ljust(width)}  FAIL  {len(failed)} of {n}: {what}")
+            what = "; ".join(f"{c['check']} ({c['value']})" for c in failed[:shown])
+            more = f"; +{len(failed) - shown} more" if len(failed) > shown else ""
+            print(f"  {v.ljust(width)}  FAIL  {len(failed)} of {n}: {what}{more}")
 
 
 def _write_compare_json(a: argparse.Namespace, results: dict[str, dict[str, Any]]) -> int:

@@ -7,10 +7,12 @@ Row groups, in order (`--only NAME...` picks some):
   step       physics step (RK4), µs (target ≤ 20 µs, issue 2)              bench_core
   estimator  wrench estimator update, µs (target ≤ 20 µs, issue 7)        bench_core
   mission    in-process paper mission, real-time factor (target ≥ 100×)  bench_core
-  fastpath   the same, interpreted (APF_PURE=1) beside compiled: the speed-up
+  fastpath   the same and the controller tick, interpreted (APF_PURE=1) beside compiled
   batch      the batch simulator against the same scenarios one by one (one process)
   campaign   1,000 × 40 s campaign on 2 workers, batch (target ≤ 60 s) and one by one
   udp        UDP lockstep paper mission, real-time factor (target ≥ 30×) bench_link
+  sih        PX4 SIH and the UDP lockstep paper mission, back to back in pairs: the
+             ratio ours / SIH (target ≥ 1.0; PX4's build from ../shared/sitl/px4) bench_px4
   replay     replay msg/s against pymavlink's raw read (target ≥ 0.80)    bench_replay
   rotorpy    hover-and-circle at 100 Hz and 1 kHz, ours and rotorpy's RTF bench_rotorpy
   rss        peak RSS of `companion run` (direct) and `sim-bridge`, MB    bench_rss
@@ -152,8 +154,10 @@ sys.path.insert(0, sys.argv[1])
 import bench_core
 from companion import fastpath
 from companion.mission.schema import load_mission
-print(json.dumps({"mode": fastpath.activate(), "rtf": bench_core.bench_mission(load_mission(bench_core.PAPER),
-                  repeats=int(sys.argv[2]))}))
+ms = load_mission(bench_core.PAPER)
+tick = bench_core.bench_tick(ms, n=int(sys.argv[3]), repeats=int(sys.argv[2]))[0]
+print(json.dumps({"mode": fastpath.activate(), "rtf": bench_core.bench_mission(ms, repeats=int(sys.argv[2])),
+                  "tick_us": tick}))
 """
 
 
@@ -166,13 +170,21 @@ def _fastpath(ctx: Context) -> list[Row]:
     n = ctx.reps(3)
     ctx.progress(f"in-process paper mission, interpreted (APF_PURE=1) and compiled ×{n}")
     env = dict(os.environ, APF_PURE="1")
-    out = subprocess.run([sys.executable, "-c", _PURE_MISSION, str(Path(__file__).resolve().parent), str(n)],
-                         env=env, capture_output=True, text=True, timeout=900, check=True)  # fmt: skip
+    ticks = 1000 if ctx.quick else 5000
+    out = subprocess.run([sys.executable, "-c", _PURE_MISSION, str(Path(__file__).resolve().parent), str(n),
+                          str(ticks)], env=env, capture_output=True, text=True, timeout=900, check=True)  # fmt: skip
     pure = json.loads(out.stdout.strip().splitlines()[-1])
     comp = bench_core.bench_mission(ctx.paper, repeats=n)
+    comp_tick = bench_core.bench_tick(ctx.paper, n=ticks, repeats=n)[0]
     mode = fastpath.activate()
     ratio = statistics.median(comp) / statistics.median(pure["rtf"])
+    tick_ratio = statistics.median(pure["tick_us"]) / statistics.median(comp_tick)
     return [
+        Row("controller_tick_interpreted_us", "controller tick, interpreted sources", "µs",
+            statistics.median(pure["tick_us"]), runs=pure["tick_us"], note="APF_PURE=1"),
+        Row("controller_tick_compiled_us", f"  {mode} (this process)", "µs", statistics.median(comp_tick),
+            runs=comp_tick),
+        Row("tick_fastpath_speedup", "  interpreted / compiled", "", tick_ratio, note="same run"),
         Row("paper_in_process_interpreted_rtf", "paper mission, interpreted sources", "×",
             statistics.median(pure["rtf"]), runs=pure["rtf"], note="APF_PURE=1"),
         Row("paper_in_process_compiled_rtf", f"  {mode} (this process)", "×", statistics.median(comp), runs=comp),
@@ -245,6 +257,35 @@ def _udp(ctx: Context) -> list[Row]:
     return [r]
 
 
+@group("sih")
+def _sih(ctx: Context) -> list[Row]:
+    """A ratio that travels: PX4's own C++ simulator (SIH, PX4_SIM_SPEED_FACTOR=40, its
+    time_boot_ms over wall time) and our UDP lockstep paper mission (sim-bridge + companion,
+    as `companion mission run`), measured in pairs back to back on this machine; the ratio
+    of each pair, and its median, is what compares across machines."""
+    n = ctx.reps(3)
+    sih_s = 5.0 if ctx.quick else 15.0
+    sihs, udps, ratios = [], [], []
+    for i in range(n):
+        ctx.progress(f"sih: pair {i + 1}/{n}: PX4 SIH for {sih_s:g} s, then the UDP lockstep paper mission")
+        sih = bench_px4.sih_speed(40.0, sih_s)
+        rtfs, _, _ = bench_link.measure(ctx.paper, 1)
+        sihs.append(sih["rtf"])
+        udps.append(rtfs[0])
+        ratios.append(rtfs[0] / sih["rtf"])
+    ratio = statistics.median(ratios)
+    load = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    return [
+        Row("px4_sih_rtf_paired", "PX4 SIH (sihsim_quadx, speed factor 40)", "×", statistics.median(sihs),
+            runs=sihs, note=f"instance {bench_px4.INSTANCE}, {sih_s:g} s wall each"),
+        Row("paper_udp_lockstep_rtf_paired", "  paper mission, UDP lockstep, same pairs", "×",
+            statistics.median(udps), runs=udps),
+        Row("udp_lockstep_vs_sih", "  UDP lockstep / PX4 SIH", "", ratio, target="≥ 1", ratio=ratio,
+            passed=ratio >= 1.0, runs=ratios, note=f"median of {n} pairs, each back to back",
+            extra={"load_average_after": load}),
+    ]  # fmt: skip
+
+
 @group("px4")
 def _px4(ctx: Context) -> list[Row]:
     """PX4 SIH at its fastest and the PX4-in-the-loop lockstep mission, back to back."""
@@ -252,10 +293,12 @@ def _px4(ctx: Context) -> list[Row]:
     ctx.progress(f"px4: SIH {sih['rtf']:.1f}× real time")
     ls = bench_px4.lockstep_mission()
     share = ", ".join(f"{k} {v:.2f}" for k, v in ls["cpu_per_wall"].items())
+    ratio = ls["rtf"] / sih["rtf"]
     rows = [Row("px4_sih_rtf", "PX4 SIH (sihsim_quadx, speed factor 40)", "×", sih["rtf"], extra=sih),
             at_least("px4_lockstep_mission_rtf", "paper-px4 mission, PX4 + sim-bridge + companion", "×",
-                     [ls["rtf"]], 4.0, note=f"CPU per wall s: {share}; / SIH {ls['rtf'] / sih['rtf']:.2f}",
-                     extra=ls)]  # fmt: skip
+                     [ls["rtf"]], 4.0, note=f"CPU per wall s: {share}", extra=ls),
+            Row("px4_lockstep_vs_sih", "  PX4 lockstep mission / PX4 SIH", "", ratio, target="≥ 0.5",
+                ratio=ratio / 0.5, passed=ratio >= 0.5, note="same run, back to back")]  # fmt: skip
     return rows
 
 
@@ -424,7 +467,21 @@ def machine_info() -> dict:
         "machine": platform.machine(),
         "processor": _cpu_model(),
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "python_loop_s": python_loop_s(),
     }
+
+
+def python_loop_s(n: int = 3_000_000) -> float:
+    """This machine's pure-Python speed, to put an absolute figure in context: seconds for
+    a loop of n float additions (best of 3; 0.56 s on the 2-core machine of issue 18)."""
+    best = math.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        x = 0.0
+        for _ in range(n):
+            x += 1.0
+        best = min(best, time.perf_counter() - t)
+    return best
 
 
 def compiled_modules() -> list[str]:
@@ -487,10 +544,15 @@ def main(argv: list[str] | None = None) -> int:
     info = machine_info()
     rows = run(a.only or names, a.quick, progress)
     info["compiled_modules"] = compiled_modules()
+    # beside the figures, as late as they are: the load and the loop time at the end too
+    info["load_average_after"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    info["python_loop_s_after"] = python_loop_s()
     progress("done")
     commit = (info["git_commit"] or "?")[:10] + (" (dirty)" if info["git_dirty"] else "")
+    load = info["load_average"]
     print(f"benchmarks{' (--quick)' if a.quick else ''} · {info['date']} · commit {commit} · {info['cpu_count']} CPUs"
-          f" · Python {info['python']}")  # fmt: skip
+          f" · Python {info['python']} · pure-Python loop (3 M float additions) {info['python_loop_s']:.2f} s"
+          f" · load {'?' if load is None else f'{load[0]:.1f}'}")  # fmt: skip
     print(format_table(rows))
     out = Path(a.json)
     out.parent.mkdir(parents=True, exist_ok=True)

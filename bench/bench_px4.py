@@ -35,7 +35,13 @@ ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "configs" / "missions" / "paper-px4.toml"
 
 
-def sih_speed(speed_factor: float = 40.0, seconds: float = 15.0, instance: int = 5, warmup_s: float = 5.0) -> dict:
+# the PX4 instance these benchmarks use (SIH's MAVLink on 14540 + 9, sim-bridge's TCP on 4560 + 9):
+# one instance at a time, so SIH and the lockstep mission run back to back, never together
+INSTANCE = 9
+
+
+def sih_speed(speed_factor: float = 40.0, seconds: float = 15.0, instance: int = INSTANCE,
+              warmup_s: float = 5.0) -> dict:  # fmt: skip
     """PX4 SIH's speed: vehicle seconds per wall second over `seconds` after its first state."""
     src = px4_sitl.locate(None)
     with tempfile.TemporaryDirectory(prefix="bench-sih-") as tmp:
@@ -67,8 +73,9 @@ def sih_speed(speed_factor: float = 40.0, seconds: float = 15.0, instance: int =
             "px4_cpu_s": cpu.user + cpu.system}  # fmt: skip
 
 
-def lockstep_mission(instance: int = 6, speed: float | None = None) -> dict:
-    """The paper-px4 mission in lockstep; real-time factor and CPU per process over the mission phase."""
+def lockstep_mission(instance: int = INSTANCE, speed: float | None = None) -> dict:
+    """The paper-px4 mission in lockstep (paced to the companion through sim-bridge's control
+    port, no fixed ceiling); real-time factor and CPU per process over the mission phase."""
     ms = load_mission(MISSION)
     with tempfile.TemporaryDirectory(prefix="bench-px4-") as tmp:
         opt = AutopilotOptions(out_dir=Path(tmp), instance=instance, quiet=True, speed=speed)

@@ -23,6 +23,12 @@ _NO_ROUTE: dict = {}
 _DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)  # where it is missing (Windows), poll said ready
 _perf = time.perf_counter
 _yield = getattr(os, "sched_yield", lambda: None)  # Windows has none
+# a yield that took longer than this gave the core to another job: the machine is shared, and
+# spinning would hand the round trip to the scheduler (measured at load 9 on 2 cores: 3.6 ms a
+# yield, three quarters of the companion's wall time); the endpoint then blocks in poll(2) for
+# SPIN_BACKOFF_S (a woken sleeper gets the core back at once) before it tries spinning again
+BUSY_YIELD_S = 50e-6
+SPIN_BACKOFF_S = 1.0
 
 
 @dataclass
@@ -125,6 +131,8 @@ class UdpEndpoint:
         # lockstep peers answer within microseconds: poll this long before sleeping in the
         # kernel, which saves the wake-up latency twice per interval (0: always block)
         self.spin_s = 0.0
+        self.spin_backoffs = 0  # times a slow yield switched the spin off for SPIN_BACKOFF_S
+        self._spin_resume = 0.0
         self.record_unsent = False
         # who belongs: once the peer is known, datagrams from other addresses are dropped;
         # messages from (system, component) pairs outside `allowed` are dropped (None: any)
@@ -163,8 +171,6 @@ class UdpEndpoint:
             bufs.append(c.frame(m, mav.seq, mav.srcSystem, mav.srcComponent) if c else m.pack(mav))
             mav.seq = (mav.seq + 1) & 0xFF
         self.stats.tx_packets += len(bufs)
-        if self.tlog is not None:
-            self.tlog.write_many(bufs)
         return bufs
 
     def _frames_args(self, items) -> list[bytes]:
@@ -180,8 +186,6 @@ class UdpEndpoint:
             seq = (seq + 1) & 0xFF
         mav.seq = seq
         self.stats.tx_packets += len(bufs)
-        if self.tlog is not None:
-            self.tlog.write_many(bufs)
         return bufs
 
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
@@ -190,20 +194,26 @@ class UdpEndpoint:
         session's debug values belong in its tlog even when no ground station listens)."""
         if self.peer is None:
             if self.record_unsent and self.tlog is not None:
-                self._frames(msgs)
+                self.tlog.write_many(self._frames(msgs))
                 self.stats.tx_packets -= len(msgs)  # recorded, not sent
             return
-        self.sock.sendto(b"".join(self._frames(msgs)), self.peer)
+        bufs = self._frames(msgs)
+        self.sock.sendto(b"".join(bufs), self.peer)
+        if self.tlog is not None:  # recorded after the send: off a lockstep peer's round trip
+            self.tlog.write_many(bufs)
 
     def send_args(self, *items: tuple[MessageCodec, tuple]) -> None:
         """`send` for the hot messages, given as (codec, the arguments of its message
         class): the same bytes, without building pymavlink message objects."""
         if self.peer is None:
             if self.record_unsent and self.tlog is not None:
-                self._frames_args(items)
+                self.tlog.write_many(self._frames_args(items))
                 self.stats.tx_packets -= len(items)
             return
-        self.sock.sendto(b"".join(self._frames_args(items)), self.peer)
+        bufs = self._frames_args(items)
+        self.sock.sendto(b"".join(bufs), self.peer)
+        if self.tlog is not None:
+            self.tlog.write_many(bufs)
 
     def recv(self, timeout_s: float | None) -> list:
         """Messages from the next datagram (empty on timeout). Learns the peer if unset."""
@@ -212,10 +222,14 @@ class UdpEndpoint:
             if timeout_s is not None and timeout_s <= 0.0:
                 return []
             ready = False
-            if self.spin_s > 0.0 and timeout_s:
-                end = _perf() + min(self.spin_s, timeout_s)
-                while not (ready := bool(poll(0))) and _perf() <= end:
+            if self.spin_s > 0.0 and timeout_s and (now := _perf()) >= self._spin_resume:
+                end = now + min(self.spin_s, timeout_s)
+                while not (ready := bool(poll(0))) and (now := _perf()) <= end:
                     _yield()  # a peer sharing this core runs now (on a free core this returns at once)
+                    if _perf() - now > BUSY_YIELD_S:  # … or another job did: block for a while
+                        self._spin_resume = now + SPIN_BACKOFF_S
+                        self.spin_backoffs += 1
+                        break
             if not ready and not poll(None if timeout_s is None else timeout_s * 1e3):
                 return []
         try:
@@ -345,7 +359,8 @@ class UdpEndpoint:
             i += size
         stats.rx_packets += fast_ok
         if self.tlog is not None and recorded:
-            self.tlog.write_many(recorded)
+            # written with the next record (our answer, sent first), in this order: see defer_many
+            self.tlog.defer_many(recorded)
         return out
 
     @staticmethod
@@ -451,12 +466,18 @@ class TcpServerEndpoint(UdpEndpoint):
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
         if self.conn is None:
             return
-        self.conn.sendall(b"".join(self._frames(msgs)))
+        bufs = self._frames(msgs)
+        self.conn.sendall(b"".join(bufs))
+        if self.tlog is not None:
+            self.tlog.write_many(bufs)
 
     def send_args(self, *items: tuple[MessageCodec, tuple]) -> None:
         if self.conn is None:
             return
-        self.conn.sendall(b"".join(self._frames_args(items)))
+        bufs = self._frames_args(items)
+        self.conn.sendall(b"".join(bufs))
+        if self.tlog is not None:
+            self.tlog.write_many(bufs)
 
     def recv(self, timeout_s: float | None) -> list[mavlink.MAVLink_message]:
         if self.conn is None:

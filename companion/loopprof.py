@@ -79,14 +79,11 @@ class LoopProfile:
         return max(wrapped - bare, 0) / n
 
     def endpoint(self, ep) -> None:
-        """Time a companion.link.UdpEndpoint's parts: poll and the spin's yield (wait),
-        recvfrom/sendto (socket), datagram decoding (decode), frame encoding (encode),
-        tlog writes (tlog)."""
-        import companion.link as link
-
-        ep._poll = self.wrap("wait", ep._poll)
-        if not getattr(link._yield, "__wrapped__", None):
-            link._yield = self.wrap("wait", link._yield)
+        """Time a companion.link.UdpEndpoint's parts: receiving less reading and decoding
+        (wait: poll, the spin before it and its yields), recvfrom/sendto (socket),
+        datagram decoding (decode), frame encoding (encode), tlog writes (tlog)."""
+        # wait: the time in recv outside recvfrom and decoding (poll, the spin and its yields)
+        ep.recv = self.wrap("wait", ep.recv)
         ep.sock = _TimedSocket(ep.sock, self)
         ep._ingest = self.wrap("decode", ep._ingest)
         ep._frames = self.wrap("encode", ep._frames)

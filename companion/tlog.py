@@ -17,10 +17,13 @@ class TlogWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "wb", buffering=BUFFER_BYTES)  # noqa: SIM115 - closed in close()
         self.records = 0
+        self._deferred: list[bytes] = []  # stamped records not yet written (see defer_many)
 
     def write(self, packet: bytes, t_us: int | None = None) -> None:
         if t_us is None:
             t_us = time.time_ns() // 1000
+        if self._deferred:
+            self._flush_deferred()
         self._fh.write(_stamp(t_us) + packet)
         self.records += 1
 
@@ -31,11 +34,28 @@ class TlogWriter:
         if t_us is None:
             t_us = time.time_ns() // 1000
         ts = _stamp(t_us)
+        if self._deferred:
+            self._flush_deferred()
         self._fh.write(ts + ts.join(packets))  # each packet after its timestamp
         self.records += len(packets)
 
+    def defer_many(self, packets: list[bytes]) -> None:
+        """`write_many`, stamped now but written with the next write (or at close): a
+        lockstep peer records what it received after it has sent its answer, off the
+        round trip; the file holds the same records in the same order."""
+        if packets:
+            ts = _stamp(time.time_ns() // 1000)
+            self._deferred.append(ts + ts.join(packets))
+            self.records += len(packets)
+
+    def _flush_deferred(self) -> None:
+        self._fh.write(b"".join(self._deferred))
+        self._deferred.clear()
+
     def close(self) -> None:
         if not self._fh.closed:
+            if self._deferred:
+                self._flush_deferred()
             self._fh.flush()
             self._fh.close()
 

@@ -275,15 +275,17 @@ def test_local_pool_campaign_rows_and_summary(pool_campaign, tmp_path):
     assert _key(read_rows(out1)) == _key(rows)
 
 
-def test_batch_simulator_campaign_gives_the_pool_rows(pool_campaign, tmp_path):
+# in this process, one batch of 4 per variant: ≈ 35 s of CPU, so `make sitl` runs it (slow);
+# `make test` keeps the batches of 3 and 1 over 2 workers
+@pytest.mark.parametrize(("workers", "size"), [pytest.param("1", "4", marks=pytest.mark.slow), ("2", "3")])
+def test_batch_simulator_campaign_gives_the_pool_rows(pool_campaign, tmp_path, workers, size):
     """--batch flies the runs of a variant together (plants as arrays over scenarios): the
     rows equal the one-by-one pool's, in this process and over 2 workers."""
     sweep, out, _ = pool_campaign
     ref = _key(read_rows(out))
-    for workers, size in (("1", "4"), ("2", "3")):
-        b = tmp_path / f"batch-{workers}.csv"
-        assert main(["campaign", str(sweep), "--batch", size, "--workers", workers, "-o", str(b), "--quiet"]) == 0
-        assert _key(read_rows(b)) == ref
+    b = tmp_path / f"batch-{workers}.csv"
+    assert main(["campaign", str(sweep), "--batch", size, "--workers", workers, "-o", str(b), "--quiet"]) == 0
+    assert _key(read_rows(b)) == ref
 
 
 def test_dask_local_cluster_same_rows_and_lost_worker(pool_campaign):

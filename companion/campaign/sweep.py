@@ -535,7 +535,8 @@ def _toml(v: Any) -> str:
 def scenario_toml(sc: dict[str, Any], base_path: Path) -> str:
     """A mission file for the scenario: it includes the base mission and replaces its world,
     target, faults and disturbances (for `sim-bridge serve`, which reads a file). The base's
-    criteria merge in; height limits, which name obstacles by number, are dropped."""
+    criteria merge in; height limits and fault-window limits, which name obstacles and fault
+    windows by number, are dropped."""
     t = sc["target"]
     segs = ", ".join(f"{{ until_s = {_toml(u)}, velocity = {_toml([vx, vy])} }}" for u, vx, vy in t["segments"])
     out = [f"# campaign {sc['campaign']}, run {sc['run']} (written by `mission run --from-campaign`)"]
@@ -545,7 +546,7 @@ def scenario_toml(sc: dict[str, Any], base_path: Path) -> str:
             f"include = [{_toml(str(Path(base_path).resolve()))}]", "",
             "[target]", f"start = {_toml(t['start'])}", f"height = {_toml(float(t['height']))}",
             f"segments = [{segs}]", "",
-            "[criteria]", "height_limits = []", ""]  # fmt: skip
+            "[criteria]", "height_limits = []", "fault_window_limits = []", ""]  # fmt: skip
     for x, y, h, r_p, r_c in sc["obstacles"]:
         out += ["[[obstacles]]", f"x = {_toml(x)}", f"y = {_toml(y)}", f"height = {_toml(h)}", f"r_p = {_toml(r_p)}",
                 f"r_c = {_toml(r_c)}", ""]  # fmt: skip

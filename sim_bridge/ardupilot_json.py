@@ -54,8 +54,9 @@ from companion.frames import quat_conj, quat_enu_flu_to_ned_frd, quat_rotate
 from companion.mission.model import Mission
 from companion.vehicle import VehicleParams
 from companion.wire import decode_commands
+from sim_bridge.control import ControlPort
 from sim_bridge.engine import SimEngine
-from sim_bridge.server import MAV_CMD_MISSION_EPOCH, PeerTimeout, TruthLog
+from sim_bridge.server import PeerTimeout, TruthLog
 
 MAGIC_16 = 18458
 MAGIC_32 = 29569
@@ -218,12 +219,9 @@ class ArduPilotJsonServer:
         self.answer = b""
         self.armed_frames = 0  # frames with any motor above 1000 µs
         self.ended: str | None = None
-        self.control = None
-        if control is not None:
-            from companion.link import UdpEndpoint
-
-            self.control = UdpEndpoint(1, 200, bind=control)
-            self.control.lock_peer = False
+        self.control: ControlPort | None = None
+        if control is not None:  # the mission's epoch, and a GUIDED client to pace to (sim_bridge.control)
+            self.control = ControlPort(control, self.engine.set_epoch, self.log)
             self.engine.set_epoch(math.inf)  # no fault, no disturbance before the mission has begun
         self._next_control_t = 0.0
         self._v_prev = (0.0, 0.0, 0.0)
@@ -293,19 +291,8 @@ class ArduPilotJsonServer:
             return None
 
     def _poll_control(self) -> None:
-        """The control port: whoever flies the mission says when its t = 0 is; COMMAND_ACK back."""
-        from sim_bridge import px4_api
-
-        for msg in self.control.recv(0.0):
-            if msg.get_type() != "COMMAND_LONG" or msg.command != MAV_CMD_MISSION_EPOCH:
-                continue
-            epoch = msg.param1 * 1e-3
-            ok = math.isfinite(epoch) and epoch >= 0.0
-            if ok:
-                self.engine.set_epoch(epoch)
-                self.log(f"sim-bridge: mission t = 0 at simulated {epoch:.3f} s")
-            self.control.send(px4_api.mavlink.MAVLink_command_ack_message(
-                msg.command, 0 if ok else 2, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))  # fmt: skip
+        """The control port: the mission's t = 0 (acknowledged) and the client's clock."""
+        self.control.poll()
 
     def run(self, truth_log: str | Path | None = None) -> dict:
         """Serve until the mission's duration is simulated, the peer falls silent, or a
@@ -335,6 +322,8 @@ class ArduPilotJsonServer:
                     self.ended = f"no servo packet for {self.frame_timeout_s:g} s at t = {eng.t:.3f} s"
                     self.log(f"sim-bridge: {self.ended}")
                     break
+                if self.control is not None:  # no further than a paced client has followed
+                    self.control.hold(eng.t)
                 ans = self.handle(*got)
                 if ans is None:
                     continue
@@ -360,7 +349,8 @@ class ArduPilotJsonServer:
                    "mode": "lockstep" if self.speed is None else f"lockstep at most ×{self.speed:g}",
                    "transport": "ardupilot-json", "json": self.stats.as_dict(), "completed": completed,
                    "mission_epoch_s": epoch, "ended": self.ended, "armed_frames": self.armed_frames,
-                   "motor_channels": [c + 1 for c in self.channels]}  # fmt: skip
+                   "motor_channels": [c + 1 for c in self.channels],
+                   "client_gate": self.control.stats.as_dict() if self.control is not None else None}  # fmt: skip
         if truth_log is not None:
             self.truth.save(truth_log, eng, summary)
         self.close()

@@ -16,7 +16,8 @@ waited for, the simulator steps no further than `lead_s` of simulated time past 
 client has processed: the companion becomes part of the lockstep, the real-time factor
 drops to what the slowest of the three processes can do, and the mission flown is the
 same at any machine load. A client that stops reporting does not hang the simulator: one
-wait lasts at most `wait_wall_s` of wall time (counted), then stepping goes on.
+wait lasts at most `wait_wall_s` of wall time (counted), then stepping goes on unpaced until
+the client reports a newer time.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ class ControlPort:
         self.wait_wall_s = wait_wall_s
         self.client_s = -math.inf  # newest vehicle time the client has processed
         self.gating = False
+        self._stalled_at: float | None = None  # client_s when a wait timed out: no more waits until it moves
         self.stats = GateStats()
 
     def poll(self, timeout_s: float = 0.0) -> None:
@@ -89,14 +91,15 @@ class ControlPort:
         if not self.gating or sim_s <= self.client_s + self.lead_s:
             return
         self.poll()
-        if not self.gating or sim_s <= self.client_s + self.lead_s:
+        if not self.gating or sim_s <= self.client_s + self.lead_s or self._stalled_at == self.client_s:
             return
         t0 = time.perf_counter()
         self.stats.waits += 1
         while self.gating and sim_s > self.client_s + self.lead_s:
             left = self.wait_wall_s - (time.perf_counter() - t0)
-            if left <= 0.0:
+            if left <= 0.0:  # the client is not coming (or waits on something only the simulator makes)
                 self.stats.timeouts += 1
+                self._stalled_at = self.client_s
                 break
             self.poll(min(left, 0.02))
         self.stats.wait_s += time.perf_counter() - t0

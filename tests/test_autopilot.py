@@ -175,8 +175,9 @@ def test_offboard_planner_bounds_the_force_by_the_estimated_lift_and_records_eac
     for k in range(3):
         a = fed.step(0.02 * k, s, rho, [0.01] * 4)
         b = nominal.step(0.02 * k, s, rho, [0.01] * 4)
-    # the balanced lift (zero torque) the motors have left, as direct mode bounds it: the weak motor sets it
-    assert fed.f_total_max == pytest.approx(4 * 0.6 * 4.0) and nominal.f_total_max == pytest.approx(4 * 4.0)
+    # the balanced lift (zero torque) the motors have left, as direct mode bounds it: the weak motor sets it;
+    # 0.8 of it is the reference's share (the autopilot's controller keeps the rest for tracking)
+    assert fed.f_total_max == pytest.approx(0.8 * 4 * 0.6 * 4.0) and nominal.f_total_max == pytest.approx(0.8 * 16.0)
     assert len(fed.rec.t) == 3 and fed.rec.rho_hat[-1] == rho and fed.rec.f_total_max[-1] == fed.f_total_max
     # … and it bounds the braking and the speeds the reference may ask, not only the force
     g, g0 = fed.ref.gains, nominal.ref.gains

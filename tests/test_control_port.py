@@ -76,6 +76,13 @@ def test_a_silent_client_does_not_hang_the_simulator() -> None:
         port.hold(3.0)
         assert time.perf_counter() - t0 < 2.0
         assert port.stats.waits == 1 and port.stats.timeouts == 1
+        t0 = time.perf_counter()
+        port.hold(3.1)  # still silent: no second wait (a dead client must not slow every later step)
+        assert port.stats.waits == 1 and time.perf_counter() - t0 < 0.1
+        client.clock(1.5)  # it is back: paced again
+        port.poll(1.0)
+        port.hold(3.2)
+        assert port.stats.waits == 2
     finally:
         port.close()
         client.close()

@@ -107,14 +107,18 @@ class OffboardPlanner:
         self.ms, self.rec, self.uses_estimate = mission, rec, uses_estimate
         self.ref = ReferenceGenerator(P.m, P.K, P.g, mission.obstacles, C.apf, C.repulsion_form, C.limits, C.leash_m)
         self.alloc = Allocator(effectiveness_matrix(P), P.f_max)
-        self.lift_nominal = self.alloc.max_lift([1.0] * len(P.rotors))
-        self.f_total_max = self.lift_nominal  # L(ρ̂): the reference may use thrust_frac of it
+        # the autopilot's own controller tracks the reference and needs lift on top of it: the
+        # bound handed to the reference is thrust_frac · L(ρ̂), of which it uses thrust_frac again
+        # (0.64 of the balanced lift; direct mode, where this companion is the controller, 0.8)
+        self.share = C.limits.thrust_frac
+        self.lift_nominal = self.share * self.alloc.max_lift([1.0] * len(P.rotors))
+        self.f_total_max = self.lift_nominal
         self.margin = margin_limits(P, C.limits, C.apf, self.lift_nominal, self.lift_nominal)
         self.t_last: float | None = None
 
     def _limits(self, rho: list[float]) -> None:
         P, C = self.ms.vehicle, self.ms.controller
-        self.f_total_max = self.alloc.max_lift([min(max(r, 1e-3), 1.0) for r in rho])
+        self.f_total_max = self.share * self.alloc.max_lift([min(max(r, 1e-3), 1.0) for r in rho])
         self.margin = margin_limits(P, C.limits, C.apf, self.f_total_max, self.lift_nominal)
         self.ref.limits, self.ref.gains = self.margin.limits, self.margin.gains
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,7 +23,7 @@ def mission_variant(base: Path, old: str, new: str, name: str):
     includes resolve), removed afterwards."""
     text = base.read_text()
     assert old in text, f"{old!r} not in {base}"
-    path = base.parent / f"_test_{name}.toml"
+    path = base.parent / f"_test_{name}_{os.getpid()}.toml"  # the pid: xdist workers may write the same name at once
     path.write_text(text.replace(old, new))
     try:
         yield path
@@ -40,6 +41,11 @@ REALTIME = (
     "tests/test_lossy.py::test_the_last_batch_is_repeated_in_real_time",
     "tests/test_lossy.py::test_compensated_link_loss_enters_and_leaves_failsafe",
     "tests/test_hardening.py::test_a_killed_mission_keeps_its_tlog_and_summary",
+    # the fuzzer is paced in wall time against a lockstep flight: with the CPUs contended its flood
+    # fills the socket buffers, real batches are lost, the 0.5 s failsafe flies and the run differs
+    "tests/test_hardening.py::test_fuzzed_datagrams_during_a_mission_change_nothing",
+    # states must come strictly later: a batch repeated after sim-bridge's 0.2 s resend is not
+    "tests/test_px4_sitl_handshake.py::",
     "tests/test_offboard.py::",
     "tests/test_control_port.py::",
 )

@@ -280,8 +280,9 @@ def _sih(ctx: Context) -> list[Row]:
             runs=sihs, note=f"instance {bench_px4.INSTANCE}, {sih_s:g} s wall each"),
         Row("paper_udp_lockstep_rtf_paired", "  paper mission, UDP lockstep, same pairs", "×",
             statistics.median(udps), runs=udps),
-        Row("udp_lockstep_vs_sih", "  UDP lockstep / PX4 SIH", "", ratio, target="≥ 1", ratio=ratio,
-            passed=ratio >= 1.0, runs=ratios, note=f"median of {n} pairs, each back to back",
+        Row("udp_lockstep_vs_sih", "  UDP lockstep / PX4 SIH", "", ratio, target=target_text("udp_lockstep_vs_sih"),
+            ratio=ratio / limit("udp_lockstep_vs_sih"), passed=ratio >= limit("udp_lockstep_vs_sih"),
+            runs=ratios, note=f"median of {n} pairs, each back to back",
             extra={"load_average_after": load}),
     ]  # fmt: skip
 
@@ -297,8 +298,9 @@ def _px4(ctx: Context) -> list[Row]:
     rows = [Row("px4_sih_rtf", "PX4 SIH (sihsim_quadx, speed factor 40)", "×", sih["rtf"], extra=sih),
             at_least("px4_lockstep_mission_rtf", "paper-px4 mission, PX4 + sim-bridge + companion", "×",
                      [ls["rtf"]], 4.0, note=f"CPU per wall s: {share}", extra=ls),
-            Row("px4_lockstep_vs_sih", "  PX4 lockstep mission / PX4 SIH", "", ratio, target="≥ 0.5",
-                ratio=ratio / 0.5, passed=ratio >= 0.5, note="same run, back to back")]  # fmt: skip
+            Row("px4_lockstep_vs_sih", "  PX4 lockstep mission / PX4 SIH", "", ratio,
+                target=target_text("px4_lockstep_vs_sih"), ratio=ratio / limit("px4_lockstep_vs_sih"),
+                passed=ratio >= limit("px4_lockstep_vs_sih"), note="same run, back to back")]  # fmt: skip
     return rows
 
 
@@ -474,13 +476,13 @@ def machine_info() -> dict:
 def python_loop_s(n: int = 3_000_000) -> float:
     """This machine's pure-Python speed, to put an absolute figure in context: seconds for
     a loop of n float additions (best of 3; 0.56 s on the 2-core machine of issue 18)."""
+    # at module level, as `python -c` runs it (names in a dict: ~4× a function's local loop)
+    code = compile("t = perf()\nx = 0.0\nfor i in range(n):\n    x += 1.0\nt = perf() - t\n", "<loop>", "exec")
     best = math.inf
     for _ in range(3):
-        t = time.perf_counter()
-        x = 0.0
-        for _ in range(n):
-            x += 1.0
-        best = min(best, time.perf_counter() - t)
+        env = {"perf": time.perf_counter, "n": n}
+        exec(code, env)
+        best = min(best, env["t"])
     return best
 
 

@@ -15,6 +15,8 @@ TARGETS: dict[str, tuple[str, float]] = {
     "replay_decode_vs_pymavlink": ("≥", 0.8),  # both decoding every message
     "rotorpy_ratio": (">", 1.0),  # ours / rotorpy RTF, both flights within bench_rotorpy.ERROR_BOUND_M
     "rss_mb": ("≤", 120.0),  # MB peak RSS, companion run and sim-bridge
+    "udp_lockstep_vs_sih": ("≥", 1.0),  # UDP lockstep paper mission / PX4 SIH, back to back (issue 18)
+    "px4_lockstep_vs_sih": ("≥", 0.5),  # PX4-in-the-loop lockstep mission / PX4 SIH, same run (issue 18)
 }
 
 

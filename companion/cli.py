@@ -725,7 +725,7 @@ def cmd_offboard_px4(a: argparse.Namespace, ms: Mission, key: bytes | None) -> i
     tlog = a.tlog or _default_tlog(ms, "offboard-px4")
     try:
         m, _ = fly_px4_by_hand(ms, a.connect, tlog, log=lambda s: print(s, file=sys.stderr, flush=True),
-                               signing_key=key)  # fmt: skip
+                               signing_key=key, heartbeat_timeout_s=a.state_timeout)  # fmt: skip
     except OSError as e:
         print(f"companion: error: udp {a.connect[0]}:{a.connect[1]}: {e.strerror}", file=sys.stderr)
         return EXIT_USAGE

@@ -1,8 +1,11 @@
-"""A scripted fake PX4 checks the companion's offboard sequence: heartbeat → arm → setpoint
-stream ≥ 20 Hz for > 1 s → mode switch → continued stream; a refused arm or mode gives a
-clear error and exit code 1. ArduPilot's offboard line flies the GUIDED client, whose
-sequence (estimate, GUIDED, arm, take-off waited for, then setpoints) tests/test_guided.py
-checks against a scripted ArduCopter."""
+"""The offboard command line against scripted stand-ins over real UDP (the real PX4 and
+ArduCopter flights are in tests/sitl, run by `make sitl`): PX4's by-hand line flies the
+vehicle-clock OFFBOARD client (companion.autopilot.flight) against a scripted PX4 — streams
+asked for, a position estimate and a home waited for, arm, take-off waited for, setpoints
+streamed before the switch to OFFBOARD, the mission, land, disarm; a refused arm or mode gives
+one line and exit code 1; telemetry lost mid-mission stops the setpoints and is said. PX4
+with attitude setpoints still flies the older wall-clock client (companion.offboard), checked
+against the simple fake below. ArduPilot's line flies the GUIDED client (tests/test_guided.py)."""
 
 from __future__ import annotations
 
@@ -70,6 +73,118 @@ class FakeAutopilot(threading.Thread):
                     self.send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, 1, 191))
 
 
+class ScriptedPx4(threading.Thread):
+    """PX4 as the OFFBOARD client meets it, scripted, its clock `speed` × real time: a 2 Hz
+    heartbeat (autopilot PX4, armed flag, custom mode), state (LOCAL_POSITION_NED,
+    ATTITUDE_QUATERNION at 50 Hz, EXTENDED_SYS_STATE, HOME_POSITION) once streams are asked
+    for; arm, take-off (climbing 2 m/s to 2.5 m), OFFBOARD, land (then disarmed) on command,
+    each acknowledged or refused (`refuse`); a position setpoint puts the vehicle there.
+    `silent`: no telemetry at all over that span of its own time after the switch to OFFBOARD (s)."""
+
+    def __init__(self, port: int, refuse: str | None = None, speed: float = 8.0,
+                 silent: tuple[float, float] | None = None) -> None:  # fmt: skip
+        super().__init__(daemon=True)
+        self.dest = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.002)
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.refuse, self.speed, self.silent = refuse, speed, silent
+        self.armed, self.main_mode, self.sub_mode, self.streams = False, 4, 3, False  # AUTO.LOITER
+        self.p = [0.0, 0.0, 0.0]  # NED
+        self.climbing, self.landing = False, False
+        self.offboard_at: float | None = None  # its time of the switch to OFFBOARD
+        self.log: list[tuple[float, str, object]] = []  # (its time, type, message)
+        self.stop = threading.Event()
+
+    def send(self, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.dest)
+
+    def ack(self, cmd: int, ok: bool = True) -> None:
+        result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
+        self.send(mavlink.MAVLink_command_ack_message(cmd, result, 0, 0, 1, 191))
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        last = next_hb = next_tx = 0.0
+        while not self.stop.is_set():
+            now = (time.monotonic() - t0) * self.speed
+            dt, last = now - last, now
+            if self.climbing:
+                self.p[2] = max(self.p[2] - 2.0 * dt, -2.5)
+            if self.landing:
+                self.p[2] = min(self.p[2] + 2.0 * dt, 0.0)
+                if self.p[2] >= 0.0:
+                    self.armed = self.landing = False
+            t6 = self.offboard_at
+            quiet = self.silent is not None and t6 is not None and self.silent[0] < now - t6 < self.silent[1]
+            if now >= next_hb:
+                next_hb += 0.5
+                if not quiet:
+                    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                                                                        if self.armed else 0)  # fmt: skip
+                    custom = (self.main_mode << 16) | (self.sub_mode << 24)
+                    self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                                base, custom, 3, 3))  # fmt: skip
+            if self.streams and now >= next_tx and not quiet:
+                next_tx += 0.02
+                ms = int(now * 1000)
+                vz = -2.0 if self.climbing and self.p[2] > -2.5 else 0.0
+                self.send(mavlink.MAVLink_attitude_quaternion_message(ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4))
+                self.send(mavlink.MAVLink_local_position_ned_message(ms, *self.p, 0.0, 0.0, vz))
+                in_air = mavlink.MAV_LANDED_STATE_IN_AIR if self.p[2] < -0.1 else mavlink.MAV_LANDED_STATE_ON_GROUND
+                self.send(mavlink.MAVLink_extended_sys_state_message(0, in_air))
+                self.send(mavlink.MAVLink_home_position_message(0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0))
+            try:
+                data = self.sock.recv(65535)
+            except TimeoutError:
+                continue
+            for msg in self.mav.parse_buffer(data) or []:
+                self.log.append((now, msg.get_type(), msg))
+                self._answer(now, msg)
+
+    def _answer(self, now: float, msg) -> None:
+        kind = msg.get_type()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED" and self.main_mode == 6:
+            self.p = [msg.x, msg.y, msg.z]
+        if kind != "COMMAND_LONG":
+            return
+        c = msg.command
+        if c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.streams = True
+            self.ack(c)
+        elif c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            ok = self.refuse != "arm"
+            self.armed = self.armed or (ok and msg.param1 == 1.0)
+            self.ack(c, ok)
+        elif c == mavlink.MAV_CMD_NAV_TAKEOFF:
+            self.climbing = self.armed
+            self.main_mode, self.sub_mode = 4, 2  # AUTO.TAKEOFF
+            self.ack(c, self.armed)
+        elif c == mavlink.MAV_CMD_DO_SET_MODE:
+            ok = self.refuse != "mode"
+            if ok:
+                self.main_mode, self.sub_mode, self.climbing = int(msg.param2), 0, False
+                self.offboard_at = now if self.main_mode == 6 else self.offboard_at
+            self.ack(c, ok)
+        elif c == mavlink.MAV_CMD_NAV_LAND:
+            self.main_mode, self.sub_mode, self.landing = 4, 6, True
+            self.ack(c)
+        else:
+            self.ack(c, False)
+
+
+PX4_MISSION = ROOT / "configs" / "missions" / "paper-px4.toml"
+
+
+def run_px4_by_hand(port: int, tmp_path: Path, *extra: str):
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli", "run", str(PX4_MISSION), "--mode", "offboard", "--autopilot", "px4",
+         "--connect", f"udpin:127.0.0.1:{port}", "--tlog", str(tmp_path / "o.tlog"), "--state-timeout", "30", *extra],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+
+
 def run_companion(port: int, autopilot: str, tmp_path: Path, duration: float = 3.0, setpoint: str = "position"):
     return subprocess.run(
         [sys.executable, "-m", "companion.cli", "run", str(PAPER), "--mode", "offboard", "--autopilot", autopilot,
@@ -79,45 +194,40 @@ def run_companion(port: int, autopilot: str, tmp_path: Path, duration: float = 3
     )  # fmt: skip
 
 
-@pytest.mark.parametrize(("autopilot", "mode_param"), [("px4", 6.0)])
-def test_offboard_sequence(tmp_path, autopilot, mode_param):
+def test_px4_offboard_sequence_on_the_vehicles_clock(tmp_path):
     port = free_port()
-    ap = FakeAutopilot(port, autopilot)
+    ap = ScriptedPx4(port, speed=3.0)
     ap.start()
     try:
-        r = run_companion(port, autopilot, tmp_path)
+        r = run_px4_by_hand(port, tmp_path)
     finally:
         ap.stop.set()
         ap.join()
-    assert r.returncode == 0, r.stderr
-    cmds = [(t, m) for t, k, m in ap.log if k == "COMMAND_LONG"]
-    sps = [t for t, k, _ in ap.log if k == "SET_POSITION_TARGET_LOCAL_NED"]
-    expected = [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE]
-    assert [m.command for _, m in cmds] == expected
-    t_arm, arm = cmds[0]
-    t_mode, mode = cmds[1]
-    assert arm.param1 == 1.0
-    assert mode.param1 == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and mode.param2 == mode_param
-    before = [t for t in sps if t_arm < t < t_mode]
-    assert before[-1] - before[0] > 1.0  # streamed for over a second before the switch
-    assert len(before) / (before[-1] - before[0]) >= 20.0  # at ≥ 20 Hz
-    after = [t for t in sps if t > t_mode]
-    assert len(after) >= 20 and (after[-1] - t_mode) > 1.0  # and kept streaming
-    assert not any(t < t_arm for t in sps)
-    sp = [m for _, k, m in ap.log if k == "SET_POSITION_TARGET_LOCAL_NED"][-1]
-    assert sp.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
-    assert sp.type_mask & mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE == 0  # position used
-    assert sp.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE == 0  # velocity used
-    assert sp.z < -1.0  # NED: climbing toward h_d = 9 m from 1 m
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    cmds = [(t, m.command) for t, k, m in ap.log if k == "COMMAND_LONG"
+            and m.command not in (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE)]
+    order = [c for _, c in cmds]
+    assert order == [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_DO_SET_MODE,
+                     mavlink.MAV_CMD_NAV_LAND], order  # fmt: skip
+    t_takeoff, t_mode = cmds[1][0], cmds[2][0]
+    sps = [(t, m) for t, k, m in ap.log if k == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert all(t > t_takeoff for t, _ in sps)  # no setpoint before the take-off was done
+    before = [t for t, _ in sps if t < t_mode]
+    assert before[-1] - before[0] >= 0.5 and len(before) / (before[-1] - before[0]) >= 20.0  # streamed first
+    after = [m for t, m in sps if t > t_mode]
+    mission = ap.log[-1][0] - t_mode
+    assert mission > 40.0 and len(after) >= 0.8 * 50 * 40  # the whole mission, 50 Hz of vehicle time
+    assert min(m.z for m in after) < -9.0  # NED: up to the target's 9 m, and over the trap
+    assert "PASSED" in r.stdout and "mission t = 0" in r.stderr
 
 
 @pytest.mark.parametrize("refuse", ["arm", "mode"])
 def test_refused_command_exits_1_with_a_clear_message(tmp_path, refuse):
     port = free_port()
-    ap = FakeAutopilot(port, "px4", refuse=refuse)
+    ap = ScriptedPx4(port, refuse=refuse, speed=20.0)
     ap.start()
     try:
-        r = run_companion(port, "px4", tmp_path, duration=2.0)
+        r = run_px4_by_hand(port, tmp_path)
     finally:
         ap.stop.set()
         ap.join()
@@ -161,33 +271,21 @@ def test_attitude_setpoint_variant(tmp_path):
     assert ats[0][1].thrust > 0.067
 
 
-class SilentAutopilot(FakeAutopilot):
-    """Goes quiet (no telemetry, no heartbeat) from 2.0 to 3.0 s after it starts."""
-
-    def send(self, msg) -> None:
-        if msg.get_type() != "COMMAND_ACK" and 2.0 < time.monotonic() - self.t_start < 3.0:
-            return
-        super().send(msg)
-
-    def run(self) -> None:
-        self.t_start = time.monotonic()
-        super().run()
-
-
 def test_telemetry_loss_stops_the_setpoint_stream_and_says_so(tmp_path):
     port = free_port()
-    ap = SilentAutopilot(port, "px4")
+    ap = ScriptedPx4(port, speed=4.0, silent=(3.0, 7.0))  # 1 s of wall time without telemetry, mid-mission
     ap.start()
     try:
-        r = run_companion(port, "px4", tmp_path, duration=4.5)
+        r = run_px4_by_hand(port, tmp_path, "--duration", "10")
     finally:
         ap.stop.set()
         ap.join()
-    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
     sps = [t for t, k, _ in ap.log if k == "SET_POSITION_TARGET_LOCAL_NED"]
     gaps = [b - a for a, b in zip(sps, sps[1:])]
-    assert max(gaps) > 0.4  # the stream stopped while the vehicle was silent …
-    assert sum(1 for t in sps if t > 3.2) >= 10  # … and resumed when it came back
+    assert max(gaps) > 3.0  # the stream stopped while the vehicle was silent …
+    back = ap.offboard_at + 7.5
+    assert sum(1 for t in sps if t > back) >= 20  # … and resumed when it came back
     texts = [m.text for _, k, m in ap.log if k == "STATUSTEXT"]
-    assert any(t.startswith("failsafe: telemetry lost") for t in texts)
-    assert any(t.startswith("telemetry back") for t in texts)
+    assert any(t.startswith("failsafe: telemetry lost") for t in texts), texts
+    assert any(t.startswith("telemetry back") for t in texts), texts

@@ -195,6 +195,7 @@ class Px4Offboard:
         self.takeoff_alt_m = takeoff_alt_m
         self.stall_s = stall_s  # wall seconds without the vehicle's clock moving: it has stopped
         self.ack_timeout_s = ack_timeout_s  # wall seconds for a COMMAND_ACK
+        self.link_timeout_s = 0.5  # wall seconds without a new state in the mission: telemetry lost (said once)
         self.clock = VehicleClock()
         self.adapter = TelemetryAdapter()
         self.state = None
@@ -225,8 +226,10 @@ class Px4Offboard:
         if self.on_clock is not None:
             self.on_clock(self.clock.s)
 
-    def _read(self, timeout_s: float) -> None:
-        for msg in self.ep.recv(timeout_s):
+    def _read(self, timeout_s: float) -> bool:
+        """One datagram's messages handled; False if none came."""
+        msgs = self.ep.recv(timeout_s)
+        for msg in msgs:
             self.clock.see(msg)
             kind = msg.get_type()
             if self.on_message is not None:
@@ -256,6 +259,7 @@ class Px4Offboard:
                 self.state = decode_state(fields)
                 # the reference reads position and velocity: a new one is what a setpoint answers
                 self.state_new = self.state_new or kind == "LOCAL_POSITION_NED"
+        return bool(msgs)
 
     def _heartbeat(self, msg) -> None:
         armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -301,6 +305,12 @@ class Px4Offboard:
             if during is not None:
                 during()
             if start >= 0.0 and self.clock.s - start > vehicle_s:
+                # the clock may have leapt (the autopilot's host stalled, then sent a burst): what
+                # is already queued may hold the answer, stamped within the wait
+                while not done() and self._read(0.0):
+                    pass
+                if done():
+                    break
                 raise FlightError(f"{what}: not within {vehicle_s:g} s of vehicle time{self._last_text()}")
             if time.monotonic() - self.clock.wall > self.stall_s:
                 raise FlightError(f"{what}: the autopilot's clock stopped (nothing new for {self.stall_s:g} s)")
@@ -435,9 +445,20 @@ class Px4Offboard:
         t_last = None
         period = 1.0 / self.rate_hz
         next_progress = 0.0
+        lost = [None]  # wall time the telemetry was found lost, while it is
+
+        def silence() -> None:  # setpoints answer states: none come, none go; say so once
+            if lost[0] is None and time.monotonic() - self.clock.wall > self.link_timeout_s:
+                lost[0] = time.monotonic()
+                self._notice(mavlink.MAV_SEVERITY_CRITICAL, f"failsafe: telemetry lost for {self.link_timeout_s:g} s, "
+                             "setpoints stopped")  # fmt: skip
+
         while True:
             self.state_new = False
-            self.wait(lambda: self.state_new, 2.0, "state from the autopilot")
+            self.wait(lambda: self.state_new, 2.0, "state from the autopilot", silence)
+            if lost[0] is not None:
+                self._notice(mavlink.MAV_SEVERITY_NOTICE, f"telemetry back after {time.monotonic() - lost[0]:.1f} s")
+                lost[0] = None
             t = self.clock.s - t0
             if t_last is not None and t - t_last < 0.5 * period:
                 continue
@@ -460,6 +481,11 @@ class Px4Offboard:
         if est is not None:
             self.rec.estimator_events = [(ev.t - t0, ev.motor, ev.text) for ev in est.events]
         self._event(f"mission done at t = {duration_s:g} s")
+
+    def _notice(self, severity: int, text: str) -> None:
+        """A STATUSTEXT to the autopilot (which forwards it to ground stations) and the record."""
+        self._event(text)
+        self.send(mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
 
     def send_setpoint(self, planner: OffboardPlanner, pn, vn, now_ms: int) -> None:
         """The planner's step as SET_POSITION_TARGET_LOCAL_NED (p_d, v_d, yaw; NED)."""

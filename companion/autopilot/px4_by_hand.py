@@ -20,8 +20,8 @@ from companion.mission.model import Mission
 
 
 def fly_px4_by_hand(ms: Mission, listen: tuple[str, int], tlog: str | None = None, log=print,
-                    signing_key: bytes | None = None, takeoff_alt_m: float = 2.5,
-                    estimate: bool = True) -> tuple[dict, FlightRecord]:  # fmt: skip
+                    signing_key: bytes | None = None, takeoff_alt_m: float = 2.5, estimate: bool = True,
+                    heartbeat_timeout_s: float = 60.0) -> tuple[dict, FlightRecord]:  # fmt: skip
     """Connect, wait for the estimate, arm, take off, OFFBOARD, the mission, land. Raises
     FlightError (and OSError when the port cannot be bound)."""
     wall0 = time.monotonic()
@@ -35,7 +35,7 @@ def fly_px4_by_hand(ms: Mission, listen: tuple[str, int], tlog: str | None = Non
     log("companion: PX4 in OFFBOARD: obstacles are virtual to it, figures from PX4's estimate, fault criteria "
         "not judged (the simulator's faults are not known here)")  # fmt: skip
     try:
-        fl.connect(wall_timeout_s=60.0)
+        fl.connect(wall_timeout_s=heartbeat_timeout_s)
         fl.ready()
         fl.arm_and_take_off()
         fl.enter_offboard()

@@ -143,8 +143,9 @@ def test_by_hand_offboard_against_a_px4_started_by_hand(tmp_path: Path) -> None:
     px4 = px4_sitl.start(px4_sitl.locate(None), "sihsim_quadx", 8, tmp_path / "px4", params, speed=2.0)
     try:
         p = subprocess.run([sys.executable, "-m", "companion.cli", "run", str(PX4_MISSION), "--mode", "offboard",
-                            "--autopilot", "px4", "--connect", "udpin:127.0.0.1:14548", "--state-timeout", "60", "--tlog",
-                            str(tmp_path / "s.tlog")], capture_output=True, text=True, timeout=300)  # fmt: skip
+                            "--autopilot", "px4", "--connect", "udpin:127.0.0.1:14548", "--state-timeout", "60",
+                            "--tlog", str(tmp_path / "s.tlog")], capture_output=True, text=True,
+                           timeout=300)  # fmt: skip
     finally:
         px4.stop()
     text = p.stdout + p.stderr

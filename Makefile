@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 BENCH_STAMP := $(VENV)/.bench-stamp
 OUT    ?= out
 
-.PHONY: demo test test-all lint bench compare clean build browser sitl
+.PHONY: demo test test-all test-slow lint bench compare clean build browser sitl
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,7 +39,7 @@ browser:
 
 # `make test` (≤ 4 min on 2 cores): the suite on 2 pytest-xdist workers (tests that share a
 # module's fixture stay on one worker), then the tests that time themselves against the wall
-# clock (marker realtime) alone. Long scenarios (marker slow) run in `make sitl`; `make test-all`
+# clock (marker realtime) alone. Long scenarios (marker slow) run in `make test-slow`; `make test-all`
 # runs everything in one process, the codec properties over every message class included.
 PYTEST_WORKERS ?= 2
 # the bench extra too: tests/test_bench.py runs the rotorpy comparison's code once (--quick)
@@ -54,6 +54,10 @@ test-all: $(STAMP) build lint browser
 # $$ARDUPILOT_SITL_DIR or ../shared/sitl/ardupilot
 sitl: $(STAMP) build
 	$(BIN)/python -m pytest tests/sitl -v
+
+# the long scenarios (marker slow: a 600 s mission, a batch campaign in one process; ≈ 1.5 min),
+# run by CI after `make sitl`
+test-slow: $(STAMP) build
 	$(BIN)/python -m pytest --ignore=tests/sitl -m slow -v
 
 lint: $(STAMP)

@@ -55,7 +55,8 @@ test-all: $(STAMP) build lint browser
 sitl: $(STAMP) build
 	$(BIN)/python -m pytest tests/sitl -v
 
-# the long scenarios (marker slow: a 600 s mission, a batch campaign in one process; ≈ 1.5 min),
+# the long scenarios (marker slow: a 600 s mission, the batch-vs-single and batch campaign runs, the
+# UDP spoof pair, a replayed session; ≈ 4 min),
 # run by CI after `make sitl`
 test-slow: $(STAMP) build
 	$(BIN)/python -m pytest --ignore=tests/sitl -m slow -v

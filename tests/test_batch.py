@@ -29,6 +29,7 @@ def _assert_same(single, batched):
     assert single.events == batched.events
 
 
+@pytest.mark.slow  # ≈ 30 s of CPU: `make test-slow` (CI runs it after make sitl)
 def test_a_batch_of_paper_scenarios_flies_like_single_runs():
     """Four variations of the paper mission (ideal plant, its disturbance): other starts,
     other fault onsets (one between physics steps), other durations."""
@@ -60,6 +61,7 @@ def test_a_batch_refuses_missions_it_cannot_step_together():
         run_batch([a, b])
 
 
+@pytest.mark.slow  # ≈ 45 s of CPU: `make test-slow` (CI runs it after make sitl)
 def test_campaign_scenarios_fly_bit_for_bit_like_single_runs():
     """Six scenarios of the acceptance sweep flown as one array (improved variant: obstacle
     fields of 2–7 cylinders with a trap pair, one to three target segments, a motor fault,

@@ -275,9 +275,10 @@ def test_local_pool_campaign_rows_and_summary(pool_campaign, tmp_path):
     assert _key(read_rows(out1)) == _key(rows)
 
 
-# in this process, one batch of 4 per variant: ≈ 35 s of CPU, so `make sitl` runs it (slow);
-# `make test` keeps the batches of 3 and 1 over 2 workers
-@pytest.mark.parametrize(("workers", "size"), [pytest.param("1", "4", marks=pytest.mark.slow), ("2", "3")])
+# in this process, one batch of 4 per variant (≈ 35 s of CPU), and batches of 3 and 1 over 2 workers
+# (≈ 65 s): both in `make test-slow` (CI runs it after make sitl)
+@pytest.mark.parametrize(("workers", "size"), [pytest.param("1", "4", marks=pytest.mark.slow),
+                                               pytest.param("2", "3", marks=pytest.mark.slow)])  # fmt: skip
 def test_batch_simulator_campaign_gives_the_pool_rows(pool_campaign, tmp_path, workers, size):
     """--batch flies the runs of a variant together (plants as arrays over scenarios): the
     rows equal the one-by-one pool's, in this process and over 2 workers."""

@@ -113,6 +113,7 @@ def test_estimator_stays_put_on_the_ground():
     assert not e.active and e.rho == [1.0] * 4
 
 
+@pytest.mark.slow  # ≈ 30 s of CPU: `make test-slow` (CI runs it after make sitl)
 def test_replay_of_a_session_gives_the_same_figures(tmp_path):
     ms = load_mission(REALISTIC)
     tlog = tmp_path / "s.tlog"

@@ -224,6 +224,7 @@ def test_spoofed_actuators_from_a_foreign_address_are_ignored(clean):
     assert np.array_equal(r.log["p"], clean.log["p"])
 
 
+@pytest.mark.slow  # two missions over UDP, ≈ 35 s: `make test-slow` (CI runs it after make sitl)
 def test_spoofs_through_the_peers_path_take_effect_unsigned_and_not_signed(clean, key_file):
     ms = load_mission(PAPER)
     # unsigned, the spoof commands hover thrust: full thrust on one motor tumbles the vehicle past

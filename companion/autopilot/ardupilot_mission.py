@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from companion.autopilot import ardupilot as ap
-from companion.autopilot.flight import FlightRecord
+from companion.autopilot.flight import FlightRecord, fly_mission
 from companion.autopilot.guided import ArduCopterGuided
 from companion.autopilot.orchestrate import AutopilotOptions
 from companion.autopilot.sih import estimate_path_metrics, sih_mission
@@ -73,26 +73,6 @@ def _client(ms: Mission, opt: AutopilotOptions, tlog: str, log) -> ArduCopterGui
                         "another instance there? pick --instance N") from None  # fmt: skip
 
 
-def fly_guided(fl: ArduCopterGuided, ms: Mission, log=print, quiet: bool = False,
-               heartbeat_timeout_s: float = 60.0) -> tuple[float, float]:  # fmt: skip
-    """The GUIDED phases in order; returns (mission wall s, mission vehicle s)."""
-    fl.connect(wall_timeout_s=heartbeat_timeout_s)
-    fl.ready()
-    fl.arm_and_take_off()
-    fl.enter_offboard()
-    wall_mission, v_mission = time.monotonic(), fl.clock.s
-
-    def progress(t: float) -> None:
-        if not quiet and int(t) % 5 == 0:
-            s = fl.state
-            log(f"companion: t = {t:5.1f} s  p = ({s.p[0]:6.2f}, {s.p[1]:6.2f}, {s.p[2]:6.2f}) m (estimate)")
-
-    fl.fly(ms.duration_s, progress)
-    mission = time.monotonic() - wall_mission, fl.clock.s - v_mission
-    fl.land()
-    return mission
-
-
 def fly_ardupilot_sitl(ms: Mission, opt: AutopilotOptions, log=print) -> tuple[dict, FlightRecord]:
     """Start ArduCopter on its own physics, fly the mission in GUIDED, land, stop; returns
     (metrics, record). Raises ArduPilotNotFound, FlightError."""
@@ -119,7 +99,7 @@ def fly_ardupilot_sitl(ms: Mission, opt: AutopilotOptions, log=print) -> tuple[d
                         speedup=speedup, extra=extra)  # fmt: skip
         log(f"companion: ArduCopter SITL (model {opt.ardupilot_model}, instance {opt.instance}, MAVLink to UDP "
             f"{ap.mavlink_port(opt.instance)}) at --speedup {speedup:g}; its output in {proc.stdout_path}")  # fmt: skip
-        mission_wall, mission_vehicle = fly_guided(fl, flown, log, opt.quiet)
+        mission_wall, mission_vehicle = fly_mission(fl, flown.duration_s, log, opt.quiet)
     finally:
         fl.close()
         if proc is not None:
@@ -149,7 +129,7 @@ def fly_by_hand(ms: Mission, listen: tuple[str, int], setpoint: str = "position"
         "criteria not judged (the simulator's faults, if any, are not known here)")  # fmt: skip
     fl = ArduCopterGuided(flown, listen, tlog_path=tlog, log=log, setpoint=setpoint)
     try:
-        mission_wall, mission_vehicle = fly_guided(fl, flown, log, heartbeat_timeout_s=heartbeat_timeout_s)
+        mission_wall, mission_vehicle = fly_mission(fl, flown.duration_s, log, heartbeat_timeout_s=heartbeat_timeout_s)
     finally:
         fl.close()
     rec = fl.rec
@@ -232,7 +212,12 @@ def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=pri
         log(f"companion: ArduCopter SITL (JSON, instance {opt.instance}) on sim-bridge's JSON physics (UDP "
             f"{ap.json_port(opt.instance)}), lockstep at most {speed:g}× real time; its output in "
             f"{proc.stdout_path}")  # fmt: skip
-        mission_wall, mission_vehicle = fly_guided(fl, ms, log, opt.quiet)
+        fl.on_clock = epoch.clock
+
+        def pace(on: bool) -> None:
+            epoch.pace = on
+
+        mission_wall, mission_vehicle = fly_mission(fl, ms.duration_s, log, opt.quiet, pace=pace)
     finally:
         fl.close()
         if epoch is not None:

@@ -146,6 +146,34 @@ class OffboardPlanner:
         return frames.enu_to_ned(out.p_d), frames.enu_to_ned(out.v_d)
 
 
+def fly_mission(fl, duration_s: float, log: Callable[[str], None] = print, quiet: bool = False,
+                heartbeat_timeout_s: float = 60.0,
+                pace: Callable[[bool], None] | None = None) -> tuple[float, float]:  # fmt: skip
+    """The phases of every autopilot-flown mission, in order: heartbeat, estimate, arm and
+    take-off, the switch (OFFBOARD / GUIDED), the mission, landing. pace(on): from the take-off
+    to the landing a lockstep simulator waits for this client (orchestrate.Epoch). Returns
+    (mission wall s, mission vehicle s)."""
+    fl.connect(wall_timeout_s=heartbeat_timeout_s)
+    fl.ready()
+    fl.arm_and_take_off()
+    if pace is not None:
+        pace(True)
+    fl.enter_offboard()
+    wall_mission, v_mission = time.monotonic(), fl.clock.s
+
+    def progress(t: float) -> None:
+        if not quiet and int(t) % 5 == 0:
+            s = fl.state
+            log(f"companion: t = {t:5.1f} s  p = ({s.p[0]:6.2f}, {s.p[1]:6.2f}, {s.p[2]:6.2f}) m (estimate)")
+
+    fl.fly(duration_s, progress)
+    mission = time.monotonic() - wall_mission, fl.clock.s - v_mission
+    if pace is not None:
+        pace(False)
+    fl.land()
+    return mission
+
+
 def arm_retrying(flight, arm: Callable[[], None], within_s: float) -> None:
     """Arm, retried each second of vehicle time while the autopilot refuses (PX4 reports its
     pre-arm checks as events, not in SYS_STATUS); after within_s, one line with its reason."""

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.autopilot import px4 as px4_sitl
-from companion.autopilot.flight import FlightError, FlightRecord, Px4Offboard
+from companion.autopilot.flight import FlightError, FlightRecord, Px4Offboard, fly_mission
 from companion.link import mavlink
 from companion.mission.model import Mission
 from companion.mission.udp_runner import stop
@@ -231,22 +231,11 @@ def fly_px4(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) ->
     wall0 = time.monotonic()
     with Px4Session(mission_path, ms, opt, log) as ses:
         fl = ses.flight
-        fl.connect(wall_timeout_s=60.0)
-        fl.ready()
-        fl.arm_and_take_off()
-        ses.epoch.pace = True  # from here the companion flies: the lockstep waits for it
-        fl.enter_offboard()
-        wall_mission, v_mission = time.monotonic(), fl.clock.s
 
-        def progress(t: float) -> None:
-            if not opt.quiet and int(t) % 5 == 0:
-                s = fl.state
-                log(f"companion: t = {t:5.1f} s  p = ({s.p[0]:6.2f}, {s.p[1]:6.2f}, {s.p[2]:6.2f}) m")
+        def pace(on: bool) -> None:  # from the take-off the companion flies: the lockstep waits for it
+            ses.epoch.pace = on
 
-        fl.fly(ms.duration_s, progress)
-        mission_wall, mission_vehicle = time.monotonic() - wall_mission, fl.clock.s - v_mission
-        ses.epoch.pace = False
-        fl.land()
+        mission_wall, mission_vehicle = fly_mission(fl, ms.duration_s, log, opt.quiet, pace=pace)
     m = truth_metrics(ms, ses.truth_path, fl.rec)
     m.update(ses.report())
     if opt.estimate:

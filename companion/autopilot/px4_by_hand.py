@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-from companion.autopilot.flight import FlightRecord, Px4Offboard
+from companion.autopilot.flight import FlightRecord, Px4Offboard, fly_mission
 from companion.autopilot.orchestrate import ESTIMATOR_RATE_HZ, _latency
 from companion.autopilot.sih import estimate_path_metrics
 from companion.mission.model import Mission
@@ -35,20 +35,7 @@ def fly_px4_by_hand(ms: Mission, listen: tuple[str, int], tlog: str | None = Non
     log("companion: PX4 in OFFBOARD: obstacles are virtual to it, figures from PX4's estimate, fault criteria "
         "not judged (the simulator's faults are not known here)")  # fmt: skip
     try:
-        fl.connect(wall_timeout_s=heartbeat_timeout_s)
-        fl.ready()
-        fl.arm_and_take_off()
-        fl.enter_offboard()
-        wall_mission, v_mission = time.monotonic(), fl.clock.s
-
-        def progress(t: float) -> None:
-            if int(t) % 5 == 0:
-                s = fl.state
-                log(f"companion: t = {t:5.1f} s  p = ({s.p[0]:6.2f}, {s.p[1]:6.2f}, {s.p[2]:6.2f}) m (estimate)")
-
-        fl.fly(ms.duration_s, progress)
-        mission_wall, mission_vehicle = time.monotonic() - wall_mission, fl.clock.s - v_mission
-        fl.land()
+        mission_wall, mission_vehicle = fly_mission(fl, ms.duration_s, log, heartbeat_timeout_s=heartbeat_timeout_s)
     finally:
         fl.close()
     rec = fl.rec

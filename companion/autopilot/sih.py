@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.autopilot import px4 as px4_sitl
-from companion.autopilot.flight import FlightRecord, Px4Offboard
+from companion.autopilot.flight import FlightRecord, Px4Offboard, fly_mission
 from companion.autopilot.orchestrate import (
     ESTIMATOR_RATE_HZ,
     AutopilotOptions,
@@ -88,20 +88,7 @@ def fly_px4_sih(ms: Mission, opt: AutopilotOptions, log=print) -> tuple[dict, Fl
             m.split("Preflight Fail: ")[-1] for m in proc.messages()[-20:] if "Preflight Fail" in m))  # fmt: skip
         log(f"companion: PX4 SIH (sihsim_quadx, instance {opt.instance}) at {speed:g}× real time; PX4 output in "
             f"{proc.stdout_path}")  # fmt: skip
-        fl.connect(wall_timeout_s=60.0)
-        fl.ready()
-        fl.arm_and_take_off()
-        fl.enter_offboard()
-        wall_mission, v_mission = time.monotonic(), fl.clock.s
-
-        def progress(t: float) -> None:
-            if not opt.quiet and int(t) % 5 == 0:
-                s = fl.state
-                log(f"companion: t = {t:5.1f} s  p = ({s.p[0]:6.2f}, {s.p[1]:6.2f}, {s.p[2]:6.2f}) m (estimate)")
-
-        fl.fly(ms.duration_s, progress)
-        mission_wall, mission_vehicle = time.monotonic() - wall_mission, fl.clock.s - v_mission
-        fl.land()
+        mission_wall, mission_vehicle = fly_mission(fl, ms.duration_s, log, opt.quiet)
     finally:
         fl.close()
         if proc is not None:

@@ -245,9 +245,12 @@ def test_compensated_takeoff_through_loss_and_jitter():
 def test_the_last_batch_is_repeated_in_real_time():
     """Nothing answers the simulator's last batch, so a lost one went unnoticed and the
     companion waited out its state timeout (a "stall"): the proxy drops everything for
-    15 ms from the batch before the last, and the companion still completes."""
+    15 ms from the 125th datagram to the companion on (two batches before the last; three when
+    the first batch was resent while the companion started, which shifts the count by one —
+    with 125 that case dropped only the companion's last answer, 1 run in 5), so the last batch
+    is lost either way, and the companion still completes."""
     ms = replace(load_mission(PAPER), duration_s=0.5)
-    r = run_mission_udp(ms, speed=1.0, proxy={"outage_after": 125, "outage_s": 0.015})
+    r = run_mission_udp(ms, speed=1.0, proxy={"outage_after": 124, "outage_s": 0.015})
     assert FINAL_REPEATS * 0.01 > 0.015
     assert r.completed and r.link["companion"]["proxy"]["dropped"][TO_CLIENT] >= 1
 

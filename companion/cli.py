@@ -678,70 +678,69 @@ def _udp_url(text: str) -> tuple[str, int]:
     return parts[1], int(parts[2])
 
 
-def cmd_offboard_ardupilot(a: argparse.Namespace, ms: Mission) -> int:
-    """ArduCopter in GUIDED (companion.autopilot.guided): estimate, GUIDED, arm, take-off, the
-    mission, land; scored on its estimate. Exit 0 only when flown and every criterion passed."""
-    from companion.autopilot.ardupilot_mission import fly_by_hand
+def _offboard_by_hand(a: argparse.Namespace, ms: Mission, fly, summary) -> int:
+    """A by-hand autopilot flight (fly(ms, tlog, log) → metrics), scored on the autopilot's
+    estimate: the criteria table, then summary(metrics, passed, tlog) in one line. Exit 0
+    only when flown and every criterion it can judge passed."""
     from companion.autopilot.flight import FlightError
     from companion.autopilot.orchestrate import evaluate_autopilot
+
+    if a.duration is not None:
+        ms = replace(ms, duration_s=a.duration)
+    tlog = a.tlog or _default_tlog(ms, f"offboard-{a.autopilot}")
+    try:
+        m = fly(ms, tlog, lambda s: print(s, file=sys.stderr, flush=True))
+    except OSError as e:
+        print(f"companion: error: udp {a.connect[0]}:{a.connect[1]}: {e.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+    except FlightError as e:
+        print(f"companion: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"companion: stopped by a signal; recorded {tlog}", file=sys.stderr)
+        return signals.exit_code()
+    checks = evaluate_autopilot(m, ms)
+    passed = all(ok for _, ok, _ in checks)
+    _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
+    print(summary(m, "PASSED" if passed else "FAILED", tlog))
+    return EXIT_OK if passed else EXIT_FAILED
+
+
+def cmd_offboard_ardupilot(a: argparse.Namespace, ms: Mission) -> int:
+    """ArduCopter in GUIDED (companion.autopilot.guided): estimate, GUIDED, arm, take-off, the
+    mission, land."""
+    from companion.autopilot.ardupilot_mission import fly_by_hand
 
     if a.signing_key:
         print("companion: error: --signing-key is not for --autopilot ardupilot", file=sys.stderr)
         return EXIT_USAGE
-    if a.duration is not None:
-        ms = replace(ms, duration_s=a.duration)
-    tlog = a.tlog or _default_tlog(ms, "offboard-ardupilot")
-    try:
-        m, _ = fly_by_hand(ms, a.connect, a.setpoint, tlog, heartbeat_timeout_s=a.state_timeout,
-                           log=lambda s: print(s, file=sys.stderr, flush=True))  # fmt: skip
-    except OSError as e:
-        print(f"companion: error: udp {a.connect[0]}:{a.connect[1]}: {e.strerror}", file=sys.stderr)
-        return EXIT_USAGE
-    except FlightError as e:
-        print(f"companion: error: {e}", file=sys.stderr)
-        return EXIT_FAILED
-    except KeyboardInterrupt:
-        print(f"companion: stopped by a signal; recorded {tlog}", file=sys.stderr)
-        return signals.exit_code()
-    checks = evaluate_autopilot(m, ms)
-    passed = all(ok for _, ok, _ in checks)
-    _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
-    print(f"companion: offboard (ardupilot, GUIDED, {a.setpoint} setpoints) {'PASSED' if passed else 'FAILED'}: "
-          f"final |z1| {m['final_tracking_error_m']} m (estimate), position estimate at "
-          f"{m.get('position_estimate_vehicle_s')} s, take-off {m.get('takeoff_s')} s of vehicle time; "
-          f"recorded {tlog}")  # fmt: skip
-    return EXIT_OK if passed else EXIT_FAILED
+
+    def fly(ms: Mission, tlog: str, log) -> dict:
+        return fly_by_hand(ms, a.connect, a.setpoint, tlog, heartbeat_timeout_s=a.state_timeout, log=log)[0]
+
+    def summary(m: dict, verdict: str, tlog: str) -> str:
+        return (f"companion: offboard (ardupilot, GUIDED, {a.setpoint} setpoints) {verdict}: final |z1| "
+                f"{m['final_tracking_error_m']} m (estimate), position estimate at "
+                f"{m.get('position_estimate_vehicle_s')} s, take-off {m.get('takeoff_s')} s of vehicle time; "
+                f"recorded {tlog}")  # fmt: skip
+
+    return _offboard_by_hand(a, ms, fly, summary)
 
 
 def cmd_offboard_px4(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:
-    """PX4 in OFFBOARD on the vehicle's clock (companion.autopilot.px4_by_hand), scored on its
-    estimate. Exit 0 only when flown and every criterion it can judge passed."""
-    from companion.autopilot.flight import FlightError
-    from companion.autopilot.orchestrate import evaluate_autopilot
+    """PX4 in OFFBOARD on the vehicle's clock (companion.autopilot.px4_by_hand)."""
     from companion.autopilot.px4_by_hand import fly_px4_by_hand
 
-    if a.duration is not None:
-        ms = replace(ms, duration_s=a.duration)
-    tlog = a.tlog or _default_tlog(ms, "offboard-px4")
-    try:
-        m, _ = fly_px4_by_hand(ms, a.connect, tlog, log=lambda s: print(s, file=sys.stderr, flush=True),
-                               signing_key=key, heartbeat_timeout_s=a.state_timeout)  # fmt: skip
-    except OSError as e:
-        print(f"companion: error: udp {a.connect[0]}:{a.connect[1]}: {e.strerror}", file=sys.stderr)
-        return EXIT_USAGE
-    except FlightError as e:
-        print(f"companion: error: {e}", file=sys.stderr)
-        return EXIT_FAILED
-    except KeyboardInterrupt:
-        print(f"companion: stopped by a signal; recorded {tlog}", file=sys.stderr)
-        return signals.exit_code()
-    checks = evaluate_autopilot(m, ms)
-    passed = all(ok for _, ok, _ in checks)
-    _print_table(["criterion", "result", "value"], [[n, "PASS" if ok else "FAIL", d] for n, ok, d in checks])
-    print(f"companion: offboard (px4, OFFBOARD, position setpoints) {'PASSED' if passed else 'FAILED'}: final |z1| "
-          f"{m['final_tracking_error_m']} m (estimate), ρ̂ {m['estimate_final']}, fault reports "
-          f"{[e['motor'] for e in m['estimator_fault_events']] or 'none'}; recorded {tlog}")  # fmt: skip
-    return EXIT_OK if passed else EXIT_FAILED
+    def fly(ms: Mission, tlog: str, log) -> dict:
+        return fly_px4_by_hand(ms, a.connect, tlog, log=log, signing_key=key,
+                               heartbeat_timeout_s=a.state_timeout)[0]  # fmt: skip
+
+    def summary(m: dict, verdict: str, tlog: str) -> str:
+        return (f"companion: offboard (px4, OFFBOARD, position setpoints) {verdict}: final |z1| "
+                f"{m['final_tracking_error_m']} m (estimate), ρ̂ {m['estimate_final']}, fault reports "
+                f"{[e['motor'] for e in m['estimator_fault_events']] or 'none'}; recorded {tlog}")  # fmt: skip
+
+    return _offboard_by_hand(a, ms, fly, summary)
 
 
 def cmd_offboard(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:

@@ -110,6 +110,7 @@ def test_batch_timings_are_labelled_the_batchs():
     b = m["batch"]
     assert b["scenarios"] == 3 and b["tick_mean_us"] > 0.0 and b["tick_max_us"] >= b["tick_mean_us"]
     assert b["wall_per_scenario_s"] == pytest.approx(b["wall_time_s"] / 3, rel=1e-3)
-    assert b["real_time_factor"] == pytest.approx(3.0 / b["wall_time_s"], rel=1e-2)
+    # written to 2 decimals: equal to within half of the last one (0.41 for 0.4058 on a slow machine)
+    assert b["real_time_factor"] == pytest.approx(3.0 / b["wall_time_s"], abs=0.005 + 1e-9)
     single = compute_metrics(run_mission(mss[0]))
     assert "batch" not in single and single["tick_mean_us"] > 0.0

@@ -18,6 +18,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.autopilot.process import stop_group
+
 ENV_DIR = "ARDUPILOT_SITL_DIR"
 MODELS = ("+", "x", "JSON")
 
@@ -84,17 +86,7 @@ class ArduCopterProcess:
         return logs[-1].resolve() if logs else None
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
-        if self.proc.poll() is None:
-            for sig in (signal.SIGTERM, signal.SIGKILL):
-                try:
-                    os.killpg(self.proc.pid, sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    self.proc.wait(timeout=timeout_s if sig != signal.SIGKILL else None)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
+        stop_group(self.proc, (signal.SIGTERM, signal.SIGKILL), timeout_s)
         return self.proc.returncode
 
 

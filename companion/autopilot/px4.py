@@ -19,6 +19,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from companion.autopilot.process import stop_group
 from companion.vehicle import VehicleParams, effectiveness_matrix, thrust_to_command
 from companion.wire import full_scale_thrust
 
@@ -177,17 +178,7 @@ class Px4Process:
         return [ln.strip() for ln in self.output().splitlines() if rx.search(ln) and not any(n in ln for n in noise)]
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
-        if self.proc.poll() is None:
-            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-                try:
-                    os.killpg(self.proc.pid, sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    self.proc.wait(timeout=timeout_s if sig != signal.SIGKILL else None)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
+        stop_group(self.proc, (signal.SIGINT, signal.SIGTERM, signal.SIGKILL), timeout_s)
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None

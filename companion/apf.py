@@ -75,6 +75,12 @@ class APFGains:
     # vehicle's attitude follows, so it overshoots the braking reference into the cylinder.
     # inf: off (the SPEC's field).
     approach_brake_mps2: float = math.inf
+    # Approach braking on the vehicle too (1/s; 0: off). Where an autopilot flies the reference
+    # with its own lag and its own estimate (offboard), the vehicle was seen 0.7 m nearer an
+    # obstacle than the reference it was sent. With this on, the braking profile is taken at the
+    # nearer of the reference and the vehicle, and a vehicle inside r_c + δ makes the reference
+    # back away from the obstacle at this rate per metre of intrusion.
+    approach_vehicle_gain: float = 0.0
     # Tilt limit of the reference's force (deg), below the position loop's tilt_max_deg so
     # the tracking loop keeps authority to correct |z3| while the reference brakes at its
     # limit; inf: the same limit as the position loop (the SPEC's single projection).

@@ -94,14 +94,17 @@ def top_guard_lift(p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], gains: APF
 
 
 def speed_limit(F: Vec3, p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], m: float, K: Vec3, g: float,
-                gains: APFGains) -> Vec3:  # fmt: skip
+                gains: APFGains, p_vehicle: Vec3 | None = None) -> Vec3:  # fmt: skip
     """Cap the force so the virtual mass's descent rate and horizontal speed return to
     APFGains.v_down_max_mps / v_xy_max_mps, and its closing speed on each obstacle to the
     approach-braking profile (a velocity loop of gain GUARD_KV on the excess, with the
     profile's deceleration as feed-forward). Each cap limits only the force along its own
-    direction, so the sideways push of the repulsion is kept."""
+    direction, so the sideways push of the repulsion is kept. With p_vehicle (and
+    APFGains.approach_vehicle_gain > 0) the profile also holds at the vehicle's distance, and
+    backs the reference away while the vehicle is inside r_c + δ."""
     fx, fy, fz = F
     ab = gains.approach_brake_mps2
+    kv = gains.approach_vehicle_gain
     if ab < math.inf:
         delta = gains.rc_margin_m
         for ob in obstacles:
@@ -113,8 +116,13 @@ def speed_limit(F: Vec3, p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], m: f
             dd = where(below, d, 1.0)
             nx, ny = -dx / dd, -dy / dd  # toward the obstacle's axis
             close = v[0] * nx + v[1] * ny
-            c_max = math.sqrt(2.0 * ab * fmax(d - ob.r_c - fmin(delta, 0.5 * (ob.r_p - ob.r_c)), 0.0))
-            closing = both(below, both(close > 0.0, close > c_max))  # faster than the profile
+            rc = ob.r_c + fmin(delta, 0.5 * (ob.r_p - ob.r_c))
+            c_max = math.sqrt(2.0 * ab * fmax(d - rc, 0.0))
+            if kv > 0.0 and p_vehicle is not None:
+                ex, ey = p_vehicle[0] - ob.x, p_vehicle[1] - ob.y
+                gap_v = math.sqrt(ex * ex + ey * ey) - rc
+                c_max = fmin(c_max, where(gap_v > 0.0, math.sqrt(2.0 * ab * fmax(gap_v, 0.0)), kv * gap_v))
+            closing = both(below, close > c_max)  # faster than the profile (c_max < 0: backing away)
             if not anyof(closing):
                 continue
             along = fx * nx + fy * ny
@@ -203,20 +211,25 @@ class ReferenceGenerator:
         if self.form != TRADITIONAL:  # the traditional baseline stays the paper's (6)–(9)
             fz_min = top_guard_lift(pr, vr, self.obstacles, self.gains, self.m, self.K[2], self.g)
             F = (F[0], F[1], where(F[2] < fz_min, fz_min, F[2]))
-            F = speed_limit(F, pr, vr, self.obstacles, self.m, self.K, self.g, self.gains)
+            F = speed_limit(F, pr, vr, self.obstacles, self.m, self.K, self.g, self.gains, p)
         self.F, self.projected = project_force(F, self.m, self.g, self.limits, f_total_max)
         self.trapped = rep.trapped
         return re
 
+    def acceleration(self) -> Vec3:
+        """The virtual mass's acceleration under the held force, v̇_r = m⁻¹(−K v_r + F_all) − g e3:
+        the reference's acceleration, sent as feed-forward to autopilots that take it."""
+        m, K, F, vr = self.m, self.K, self.F, self.v_r
+        return ((-K[0] * vr[0] + F[0]) / m, (-K[1] * vr[1] + F[1]) / m, (-K[2] * vr[2] + F[2]) / m - self.g)
+
     def propagate(self, dt: float) -> None:
         """Integrate the virtual mass over dt with the held force (constant-acceleration step)."""
         assert self.p_r is not None, "force_update must run first"
-        m, K, g, F = self.m, self.K, self.g, self.F
+        a = self.acceleration()
         pr, vr = self.p_r, self.v_r
         for i in range(3):  # new values, not in place: over arrays the outputs share them
-            a = (-K[i] * vr[i] + F[i]) / m - (g if i == 2 else 0.0)
-            pr[i] = pr[i] + (vr[i] * dt + 0.5 * a * dt * dt)
-            vr[i] = vr[i] + a * dt
+            pr[i] = pr[i] + (vr[i] * dt + 0.5 * a[i] * dt * dt)
+            vr[i] = vr[i] + a[i] * dt
 
     def output(self, reanchored: bool = False) -> ReferenceOutput:
         assert self.p_r is not None

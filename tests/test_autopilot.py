@@ -206,6 +206,27 @@ def test_sih_params_make_px4s_own_physics_the_missions_vehicle() -> None:
         px4_sitl.sih_params(replace(P, rotors=P.rotors[1:] + P.rotors[:1]))
 
 
+
+def test_rate_gains_give_the_missions_vehicle_the_loop_the_airframe_was_tuned_on() -> None:
+    from dataclasses import replace
+
+    P = load_mission(MISSIONS / "paper-px4.toml").vehicle
+    # SIH's own default vehicle is what sihsim_quadx is tuned on: its gains stay at 1
+    sih_default = replace(P, f_max=5.0, l=0.2 * math.sqrt(2.0), c=0.1 / 5.0, Jx=0.025, Jy=0.025, Jz=0.03)
+    rotors = tuple(replace(r, x_frd_m=math.copysign(0.2, r.x_frd_m), y_frd_m=math.copysign(0.2, r.y_frd_m))
+                   for r in P.rotors)  # fmt: skip
+    sih_default = replace(sih_default, rotors=rotors)
+    k0 = px4_sitl.rate_gain_params(sih_default, px4_sitl.SIH_DEFAULT_TUNING)
+    assert k0 == {"MC_ROLLRATE_K": 1.0, "MC_PITCHRATE_K": 1.0, "MC_YAWRATE_K": 1.0}
+    # the paper's quadrotor: 4 N·0.078 m on 1.9e-3 kg·m² is ≈4× the roll authority, its yaw ≈6×
+    k = px4_sitl.sih_params(P)
+    own = 4 * 4.0 * P.l * math.sqrt(0.5) / (math.sqrt(2) * P.Jx)
+    assert k["MC_ROLLRATE_K"] == pytest.approx(113.14 / own, rel=1e-3)
+    assert 0.2 < k["MC_ROLLRATE_K"] == k["MC_PITCHRATE_K"] < 0.3 and 0.1 < k["MC_YAWRATE_K"] < 0.2
+    # half the inertia: half the gain
+    k2 = px4_sitl.rate_gain_params(replace(P, Jx=P.Jx / 2, Jy=P.Jy / 2), px4_sitl.SIH_DEFAULT_TUNING)
+    assert k2["MC_ROLLRATE_K"] == pytest.approx(k["MC_ROLLRATE_K"] / 2, rel=1e-3)
+
 def test_sih_scores_the_estimate_against_virtual_obstacles_and_flies_no_faults() -> None:
     from companion.autopilot.flight import FlightRecord
     from companion.autopilot.orchestrate import evaluate_autopilot

@@ -210,6 +210,26 @@ def test_approach_braking_keeps_the_reference_outside_r_c_plus_delta():
     assert closest(APFGains(rc_margin_m=delta)) < braked - 0.05
 
 
+def test_approach_braking_on_the_vehicle_backs_the_reference_away_from_an_intruding_vehicle():
+    """An autopilot flew 0.7 m past its reference toward a cylinder: with approach_vehicle_gain
+    the profile is taken at the nearer of the two, and a vehicle inside r_c + δ makes the
+    reference back away; without it (or with the vehicle behind) the force is unchanged."""
+    ob = Obstacle(4.0, 0.0, 12.0, 2.0, 1.0)
+    on = APFGains(rc_margin_m=0.3, approach_brake_mps2=2.0, approach_vehicle_gain=2.0)
+    off = APFGains(rc_margin_m=0.3, approach_brake_mps2=2.0)
+    F0, p_r, v_r = (3.0, 0.0, M * G), (1.5, 0.0, 9.0), (0.5, 0.0, 0.0)  # 2.5 m from the axis, closing at 0.5
+    # the reference's own profile allows 0.5 m/s here: no cap, with or without a vehicle behind it
+    assert speed_limit(F0, p_r, v_r, (ob,), M, KD, G, off) == F0
+    assert speed_limit(F0, p_r, v_r, (ob,), M, KD, G, on, (1.0, 0.0, 9.0)) == F0
+    # the vehicle 0.2 m inside r_c + δ: the reference is pushed back (force away from the axis)
+    back = speed_limit(F0, p_r, v_r, (ob,), M, KD, G, on, (2.9, 0.0, 9.0))
+    assert back[0] < 0.0 and back[1] == 0.0 and back[2] == M * G
+    assert speed_limit(F0, p_r, v_r, (ob,), M, KD, G, off, (2.9, 0.0, 9.0)) == F0
+    # a vehicle just outside r_c + δ: the profile at its distance binds before the reference's
+    near = speed_limit(F0, p_r, v_r, (ob,), M, KD, G, on, (2.65, 0.0, 9.0))
+    assert near[0] < 0.0 and near[0] > back[0]
+
+
 def test_reference_tilt_limit_applies_to_the_reference_only():
     lim = FeasibleForce(tilt_max_deg=35.0)
     rg = ReferenceGenerator(M, KD, G, (), APFGains(reference_tilt_max_deg=25.0), limits=lim)

@@ -27,7 +27,7 @@ from companion.allocation import Allocator
 from companion.lift_margin import margin_limits
 from companion.link import UdpEndpoint, mavlink
 from companion.mission.model import Mission
-from companion.reference import ReferenceGenerator
+from companion.reference import ReferenceGenerator, Vec3
 from companion.tlog import TlogWriter
 from companion.vehicle import effectiveness_matrix
 from companion.wire import decode_state
@@ -41,6 +41,8 @@ TYPE_MASK_POS_VEL_YAW = (
     | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
     | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
+# the mission's setpoints: position, velocity, acceleration (feed-forward) and yaw
+TYPE_MASK_POS_VEL_ACC_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 # what the flight follows, at vehicle-time rates (Hz)
 STREAMS = {
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
@@ -123,8 +125,12 @@ class OffboardPlanner:
         self.ref.limits, self.ref.gains = self.margin.limits, self.margin.gains
 
     def step(self, t: float, s, rho: list[float] | None = None,
-             sd: list[float] | None = None) -> tuple[tuple[float, ...], tuple[float, ...]]:  # fmt: skip
-        """The setpoint (position, velocity; NED) answering state s at mission time t."""
+             sd: list[float] | None = None) -> tuple[Vec3, Vec3, Vec3]:  # fmt: skip
+        """The setpoint (position, velocity, acceleration; NED) answering state s at mission time t.
+
+        The acceleration is the reference's own (the virtual mass's v̇_r), a feed-forward: PX4's
+        position loop without it trails a reference braking at a m/s² by ≈ a/(MPC_XY_P·
+        MPC_XY_VEL_P_ACC) ≈ 0.6 m per m/s² (0.7–0.8 m was seen on SIH in front of obstacle 3)."""
         if self.t_last is not None:
             self.ref.propagate(t - self.t_last)
         self.t_last = t
@@ -143,7 +149,7 @@ class OffboardPlanner:
         r.p_target.append(tgt.p)
         r.trapped.append(bool(out.trapped))
         r.f_total_max.append(self.f_total_max)
-        return frames.enu_to_ned(out.p_d), frames.enu_to_ned(out.v_d)
+        return frames.enu_to_ned(out.p_d), frames.enu_to_ned(out.v_d), frames.enu_to_ned(self.ref.acceleration())
 
 
 def fly_mission(fl, duration_s: float, log: Callable[[str], None] = print, quiet: bool = False,
@@ -500,8 +506,8 @@ class Px4Offboard:
                     for m in est.messages(int(self.clock.s * 1000)):
                         self.send(m)
                     next_pub = t + self.publish_period_s
-            pn, vn = planner.step(t, self.state, rho, sd)
-            self.send_setpoint(planner, pn, vn, int(self.clock.s * 1000))
+            pn, vn, an = planner.step(t, self.state, rho, sd)
+            self.send_setpoint(planner, pn, vn, an, int(self.clock.s * 1000))
             if progress is not None and t >= next_progress:
                 progress(t)
                 next_progress = t + 1.0
@@ -515,11 +521,11 @@ class Px4Offboard:
         self._event(text)
         self.send(mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
 
-    def send_setpoint(self, planner: OffboardPlanner, pn, vn, now_ms: int) -> None:
-        """The planner's step as SET_POSITION_TARGET_LOCAL_NED (p_d, v_d, yaw; NED)."""
+    def send_setpoint(self, planner: OffboardPlanner, pn, vn, an, now_ms: int) -> None:
+        """The planner's step as SET_POSITION_TARGET_LOCAL_NED (p_d, v_d, a_d, yaw; NED)."""
         self.send(mavlink.MAVLink_set_position_target_local_ned_message(
-            now_ms, *self.target, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_YAW,
-            *pn, *vn, 0.0, 0.0, 0.0, self._yaw_ned(), 0.0))  # fmt: skip
+            now_ms, *self.target, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_ACC_YAW,
+            *pn, *vn, *an, self._yaw_ned(), 0.0))  # fmt: skip
         if len(self._sent) > 512:
             self._sent.clear()
         self._sent[_f32(pn)] = now_ms

@@ -264,9 +264,9 @@ class ArduCopterGuided(Px4Offboard):
             self.hover_thrust = self.param_get("MOT_THST_HOVER")
             self._event(f"attitude setpoints, thrust as thrust (GUID_OPTIONS bit 3), hover {self.hover_thrust:.3f}")
 
-    def send_setpoint(self, planner: OffboardPlanner, pn, vn, now_ms: int) -> None:
+    def send_setpoint(self, planner: OffboardPlanner, pn, vn, an, now_ms: int) -> None:
         if self.setpoint_kind == "position":
-            super().send_setpoint(planner, pn, vn, now_ms)
+            super().send_setpoint(planner, pn, vn, an, now_ms)
             return
         P, C = self.ms.vehicle, self.ms.controller
         s, out = self.state, planner.ref.output()

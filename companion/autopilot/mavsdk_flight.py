@@ -478,12 +478,15 @@ class MavsdkPx4Offboard:
     def _yaw_ned_deg(self) -> float:
         return math.degrees(frames.wrap_pi(math.pi / 2 - self.ms.controller.psi_d_rad))
 
-    def _setpoint(self, pn, vn) -> None:
-        from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
+    def _setpoint(self, pn, vn, an=None) -> None:
+        from mavsdk.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
 
         yaw = self._yaw_ned_deg()
-        self.offboard.set_position_velocity_ned(PositionNedYaw(pn[0], pn[1], pn[2], yaw),
-                                                VelocityNedYaw(vn[0], vn[1], vn[2], yaw))  # fmt: skip
+        pos, vel = PositionNedYaw(pn[0], pn[1], pn[2], yaw), VelocityNedYaw(vn[0], vn[1], vn[2], yaw)
+        if an is None:
+            self.offboard.set_position_velocity_ned(pos, vel)
+        else:  # the reference's acceleration as feed-forward (companion.autopilot.flight.OffboardPlanner.step)
+            self.offboard.set_position_velocity_acceleration_ned(pos, vel, AccelerationNed(an[0], an[1], an[2]))
 
     def enter_offboard(self, stream_s: float = 0.6) -> None:
         """PX4 takes OFFBOARD only once setpoints stream (> 2 Hz): hold the current
@@ -533,8 +536,8 @@ class MavsdkPx4Offboard:
                     for m in est.messages(int(self.clock.s * 1000)):
                         self.publish(m)
                     next_pub = t + self.publish_period_s
-            pn, vn = planner.step(t, s, rho, sd)
-            self._setpoint(pn, vn)
+            pn, vn, an = planner.step(t, s, rho, sd)
+            self._setpoint(pn, vn, an)
             self.sent.append((s_usec, pos_ms, self.clock.s, *pn))
             if progress is not None and t >= next_progress:
                 progress(t)

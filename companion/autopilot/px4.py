@@ -127,7 +127,44 @@ def sih_params(p: VehicleParams) -> dict[str, float]:
         # yaw turn needs a torque the estimate's model cannot explain (ρ̂ 0.71 on the CCW pair was seen)
         "SIH_KDW": 0.0,
         "SIH_T_TAU": max(p.motor_tau, 0.005),  # SIH divides by it: a lag-free vehicle gets 5 ms
+        **rate_gain_params(p, SIH_DEFAULT_TUNING),
     }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RateTuning:
+    """The vehicle a PX4 airframe's rate-controller gains were tuned on, as its angular
+    acceleration per unit of normalized torque setpoint (rad/s²). PX4's allocator normalizes
+    the roll/pitch columns of its mix (ControlAllocationPseudoInverse, normalize_rpy), so a
+    full roll setpoint differs each rotor's command by ±1/√2 whatever the geometry: the loop
+    gain is set by the airframe's motors and inertia, not by CA_ROTOR*."""
+
+    roll_pitch: float
+    yaw: float
+
+
+def _quad_x_authority(t_max: float, arm_m: float, q_max: float, j_xy: float, j_z: float) -> RateTuning:
+    """Angular acceleration per unit torque setpoint of a quadrotor X: roll/pitch 4·T_max·L/(√2·J),
+    yaw 4·Q_max/J_z (the yaw column is normalized by its largest entry)."""
+    return RateTuning(4.0 * t_max * arm_m / (math.sqrt(2.0) * j_xy), 4.0 * q_max / j_z)
+
+
+# SIH's default quadrotor (SIH_* parameter defaults: T_MAX 5 N, L 0.2 m, Q_MAX 0.1 N·m, IXX 0.025,
+# IZZ 0.03 kg·m²), on which sihsim_quadx's rate gains are tuned
+SIH_DEFAULT_TUNING = _quad_x_authority(5.0, 0.2, 0.1, 0.025, 0.03)
+
+
+def rate_gain_params(p: VehicleParams, tuned_on: RateTuning) -> dict[str, float]:
+    """MC_ROLLRATE_K, MC_PITCHRATE_K and MC_YAWRATE_K (PX4's global rate-loop gains) that give the
+    mission's vehicle the rate loop the airframe was tuned for. The paper's quadrotor has ≈4× the
+    roll authority of SIH's default vehicle per unit setpoint: with the default gains it shook in
+    hover (accelerometer σ 1.2 m/s², roll rate 0.11 rad/s RMS), PX4's EKF2 then carried a 2–3°
+    tilt error and a 0.5 m/s velocity error, and the flown path came 0.7 m closer to an obstacle
+    than the reference it was sent."""
+    arms = [math.hypot(r.x_frd_m, r.y_frd_m) / math.sqrt(2.0) for r in p.rotors]
+    own = _quad_x_authority(p.f_max, sum(arms) / len(arms), p.c * p.f_max, max(p.Jx, p.Jy), p.Jz)
+    k = min(tuned_on.roll_pitch / own.roll_pitch, 1.0), min(tuned_on.yaw / own.yaw, 1.0)
+    return {"MC_ROLLRATE_K": round(k[0], 4), "MC_PITCHRATE_K": round(k[0], 4), "MC_YAWRATE_K": round(k[1], 4)}
 
 
 # Flown by a companion with no RC and no ground station: those failsafes would fire at once.

@@ -168,6 +168,7 @@ SCHEMA: dict[str, dict[str, Check]] = {
         "v_down_max_mps": num(0.0, lo_open=True, allow_inf=True),  # reference descent limit
         "v_xy_max_mps": num(0.0, lo_open=True, allow_inf=True),  # reference horizontal speed limit
         "approach_brake_mps2": num(0.0, lo_open=True, allow_inf=True),  # closing-speed braking (inf: off)
+        "approach_vehicle_gain": num(0.0),  # 1/s, the braking taken at the vehicle too (0: off)
         "reference_tilt_max_deg": num(0.0, lo_open=True, allow_inf=True),  # reference tilt < position loop's
     },
     "reference": {

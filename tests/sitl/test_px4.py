@@ -89,10 +89,6 @@ def test_paper_px4_mission_flies_in_lockstep(tmp_path: Path) -> None:
     assert m["mission_real_time_factor"] > 1.0
 
 
-@pytest.mark.skip(reason="real time (--speed 1) passed 2 of 3 runs on 2 cores (final |z1| 0.18 m; the third "
-                  "0.78 m, the target never rejoined after the trap, 26 % of the 4 ms deadlines missed): not "
-                  "reliable enough for CI; by hand: companion mission run configs/missions/paper-px4.toml "
-                  "--autopilot px4 --speed 1")  # fmt: skip
 def test_paper_px4_mission_flies_in_real_time(tmp_path: Path) -> None:
     """--speed 1: sim-bridge steps on the wall clock (a late answer keeps the last command, as a
     real ESC does), the same mission and criteria as in lockstep."""

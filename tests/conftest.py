@@ -51,8 +51,28 @@ REALTIME = (
 )
 
 
+# Long scenarios (each a mission or more, 7–25 s on 2 cores) run by `make test-slow`, which CI runs
+# after `make sitl`, so that `make test` stays within 4 minutes; each has a quicker sibling there.
+SLOW = (
+    "tests/test_offboard.py::test_px4_offboard_sequence_on_the_vehicles_clock",  # 17 s, wall clock
+    "tests/test_hardening.py::test_fuzzed_datagrams_during_a_mission_change_nothing",  # 25 s, wall clock
+    "tests/test_cli.py::test_mission_run_passes_writes_json_and_plots",  # `make demo` flies it too
+    "tests/test_cli.py::test_compare_prints_the_four_variants_and_the_no_ftc_ratio",  # `make demo` too
+    "tests/test_batch.py::test_a_batch_with_motor_lag_and_sensor_noise_flies_like_single_runs",
+    "tests/test_bench.py::test_rotorpy_bench_runs_both_rotorpy_rows_once",
+    "tests/test_hardening.py::test_spoofed_actuators_from_a_foreign_address_are_ignored",
+    "tests/test_hardening.py::test_one_second_outage_enters_and_leaves_failsafe_without_collision",
+    "tests/test_campaign.py::test_dask_local_cluster_same_rows_and_lost_worker",
+    "tests/test_replay.py::test_report_of_a_run_directory",
+    "tests/test_replay.py::test_planner_replay_reports_clearance_and_collisions",
+    "tests/test_hil_sensors.py::test_the_batch_plant_touches_down_bit_for_bit_like_the_single_one",
+    "tests/test_guided.py::test_guided_sequence_waits_for_the_estimate_and_the_take_off",
+    "tests/test_guided.py::test_legacy_firmware_gets_request_data_stream",
+)
+
+
 def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: a long scenario, run by `make sitl` and `make test-all`, not `make test`")
+    config.addinivalue_line("markers", "slow: a long scenario, run by `make test-slow` and `make test-all`")
     config.addinivalue_line("markers", "realtime: asserts wall-clock rates or deadlines; run without a parallel worker")
 
 
@@ -65,6 +85,8 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.nodeid.startswith(REALTIME):
             item.add_marker(pytest.mark.realtime)
+        if item.nodeid.startswith(SLOW):
+            item.add_marker(pytest.mark.slow)
         info = getattr(item, "_fixtureinfo", None)
         module = item.nodeid.split("::")[0]
         shared = sorted(name for name, defs in (info.name2fixturedefs.items() if info else ())

@@ -28,7 +28,7 @@ from sim_bridge.faults import DisturbanceSchedule, DisturbanceWindow, FaultSched
 from sim_bridge.sensors import NoiseModel
 
 # the FTC's ρ̂ by default: the paper's adaptive law. The fused law tracks better on the
-# realistic mission but not on every safety metric of the ideal one (README, issue #7), and
+# realistic mission but not on every safety metric of the ideal one (docs/estimators.md, issue #7), and
 # the default must be at least as good as the adaptive law everywhere. The published
 # estimate (RHO1..4) is the wrench estimator's whichever the FTC uses.
 DEFAULT_RHO_SOURCE = "adaptive"

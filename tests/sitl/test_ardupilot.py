@@ -98,7 +98,7 @@ def test_by_hand_offboard_line_flies_a_stock_arducopter(tmp_path: Path, ardupilo
     assert re.search(r"^completed\s+PASS", p.stdout, re.M) and re.search(r"^final \|z1\| < 1 m\s+PASS", p.stdout, re.M)
     # exit 0 exactly when every criterion passed. Not asserted to pass: the APF reference crosses obstacle 3
     # (top 12 m) just above its top, and in 2 of 5 by-hand flights ArduCopter's estimate dipped to 11.99 m
-    # there, 0.6-0.9 m from its axis: a collision by the criterion (see the README)
+    # there, 0.6-0.9 m from its axis: a collision by the criterion (see docs/autopilots.md)
     assert (p.returncode == 0) == ("PASSED" in p.stdout) and p.returncode in (0, 1), text[-3000:]
     assert proc.dataflash_log() is not None
     print(p.stdout.strip().splitlines()[-1])
@@ -212,7 +212,7 @@ def test_paper_ardupilot_mission_on_the_json_physics(tmp_path: Path) -> None:
                        timeout=540)  # fmt: skip
     m = json.loads((out / "metrics.json").read_text())
     # exit 0 exactly when every criterion passed; not asserted to pass: in 1 of 4 flights the path beside
-    # obstacle 3 came to 0.08 m of its surface (the mission asks 0.3 m; see the README)
+    # obstacle 3 came to 0.08 m of its surface (the mission asks 0.3 m; see docs/autopilots.md)
     assert (p.returncode == 0) == m["passed"], (p.stdout + p.stderr)[-3000:]
     assert m["scored_on"] == "truth" and Path(m["truth_log"]).is_file()
     assert m["completed"] and not m["collided"] and m["final_tracking_error_m"] < 0.5

@@ -136,7 +136,7 @@ def test_paper_mission_on_px4s_own_physics_sih(tmp_path: Path) -> None:
 
 
 def test_by_hand_offboard_against_a_px4_started_by_hand(tmp_path: Path) -> None:
-    """The README's by-hand line: PX4 (here SIH, started as `python -m companion.autopilot.px4`
+    """The by-hand line of docs/autopilots.md: PX4 (here SIH, started as `python -m companion.autopilot.px4`
     starts it) and `companion run --mode offboard --autopilot px4`, on the vehicle's clock."""
     ms = load_mission(PX4_MISSION)
     params = {**px4_sitl.COMPANION_PARAMS, **px4_sitl.vehicle_params(ms.vehicle), **px4_sitl.sih_params(ms.vehicle)}

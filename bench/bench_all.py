@@ -13,6 +13,10 @@ Row groups, in order (`--only NAME...` picks some):
   udp        UDP lockstep paper mission, real-time factor (target ≥ 30×) bench_link
   sih        PX4 SIH and the UDP lockstep paper mission, back to back in pairs: the
              ratio ours / SIH (target ≥ 1.0; PX4's build from ../shared/sitl/px4) bench_px4
+  px4        PX4 SIH at its fastest and the paper-px4 lockstep mission (PX4 + sim-bridge +
+             companion, target ≥ 4×), back to back, with CPU per process     bench_px4
+  ardupilot  the paper-ardupilot lockstep mission (ArduCopter JSON + sim-bridge +
+             companion): real-time factor and CPU per process              bench_ardupilot
   replay     replay msg/s against pymavlink's raw read (target ≥ 0.80)    bench_replay
   rotorpy    hover-and-circle at 100 Hz and 1 kHz, ours and rotorpy's RTF bench_rotorpy
   rss        peak RSS of `companion run` (direct) and `sim-bridge`, MB    bench_rss
@@ -43,6 +47,7 @@ from pathlib import Path
 # the sibling bench modules, and the checkout itself (the tree being measured, with whatever it has built)
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
 
+import bench_ardupilot  # noqa: E402
 import bench_campaign  # noqa: E402
 import bench_core  # noqa: E402
 import bench_link  # noqa: E402
@@ -302,6 +307,17 @@ def _px4(ctx: Context) -> list[Row]:
                 target=target_text("px4_lockstep_vs_sih"), ratio=ratio / limit("px4_lockstep_vs_sih"),
                 passed=ratio >= limit("px4_lockstep_vs_sih"), note="same run, back to back")]  # fmt: skip
     return rows
+
+
+@group("ardupilot")
+def _ardupilot(ctx: Context) -> list[Row]:
+    """The paper-ardupilot mission on sim-bridge's JSON physics; CPU per process over the run
+    (ArduCopter is the shared -O0 build)."""
+    ctx.progress("ardupilot: the paper-ardupilot lockstep mission")
+    r = bench_ardupilot.lockstep_mission()
+    share = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_share_of_run"].items())
+    return [Row("ardupilot_lockstep_mission_rtf", "paper-ardupilot mission, ArduCopter + sim-bridge + companion",
+                "×", r["rtf"] or 0.0, note=f"CPU per wall s over the run: {share}", extra=r)]  # fmt: skip
 
 
 @group("replay")

@@ -26,7 +26,7 @@ from companion import loopprof
 from companion.adapter import StateAdapter
 from companion.controller import Controller
 from companion.failsafe import FailsafeConfig, failsafe_thrusts
-from companion.fault_monitor import FaultMonitor
+from companion.fault_monitor import EventBook
 from companion.link import UdpEndpoint, mavlink
 from companion.mavfast import codec_for, packer_for
 from companion.mission.model import Mission
@@ -146,8 +146,7 @@ def run_direct(
         mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
     )
     link.send(heartbeat)  # introduces us to the simulator
-    trapped_prev = False
-    monitor = FaultMonitor()
+    events = EventBook(res.events)
     next_pub = 0
     next_hb = HEARTBEAT_PERIOD_US
     perf = time.perf_counter
@@ -171,18 +170,15 @@ def run_direct(
 
     def book(st, step, target, f_cmd, tick_s: float, us: int) -> None:
         """After a controller tick: the log row, events, the 10 Hz estimate and heartbeat."""
-        nonlocal trapped_prev, next_pub, next_hb
+        nonlocal next_pub, next_hb
         res.ticks += 1
         if keep_rows:
             res.rows.append(log_row(st.t, None, step, target, ms.faults.rho(st.t), f_cmd, _ZERO4, False, tick_s))
-        if step.ref.trapped != trapped_prev:
-            text = "trap detected: climbing over" if step.ref.trapped else "trap left"
-            res.events.append((st.t, "trap detected" if step.ref.trapped else "trap left"))
-            if out is not None:
-                out.send(_statustext(mavlink.MAV_SEVERITY_WARNING if step.ref.trapped else 6, text))
-            trapped_prev = step.ref.trapped
-        for kind, _, text in monitor.update(st.t, step.wrench.rho, step.wrench.sd):
-            res.events.append((st.t, text))
+        trap = events.trap(st.t, step.ref.trapped)
+        if trap is not None and out is not None:
+            text = "trap detected: climbing over" if step.ref.trapped else trap
+            out.send(_statustext(mavlink.MAV_SEVERITY_WARNING if step.ref.trapped else 6, text))
+        for kind, _, text in events.faults(st.t, step.wrench.rho, step.wrench.sd):
             if out is not None:
                 sev = mavlink.MAV_SEVERITY_WARNING if kind == "fault" else mavlink.MAV_SEVERITY_NOTICE
                 out.send(_statustext(sev, text))

@@ -52,6 +52,7 @@ FAST_MODULES = (
     "companion/position.py",
     "companion/target.py",
     "companion/controller.py",
+    "companion/estimation/wrench_model.py",
     "companion/estimation/wrench.py",
     "companion/fault_monitor.py",
     "companion/wire.py",

@@ -38,6 +38,7 @@ from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from companion.estimation.wrench_model import gyroscopic, motor_lag, translational
 from companion.state import VehicleState
 from companion.vehicle import VehicleParams, effectiveness_matrix, invert4
 from sim_bridge.dynamics import PlantState, QuadrotorPlant
@@ -62,7 +63,7 @@ class EstimatorGains:
 
 class EffectivenessEstimator:
     """Motor effectiveness ρ (4) by exponentially forgotten least squares on the wrench
-    balance integrated between measured states:
+    balance (companion/estimation/wrench_model.py) integrated between measured states:
 
         m Δv + m g e3 Δt + K ∫v dt = Σ_i ρ_i ∫ R e3 f_i dt
         J Δω + ∫ ω × J ω dt        = Σ_i ρ_i L_τ,i ∫ f_i dt
@@ -245,8 +246,8 @@ class DelayCompensator:
         while k < t_us:
             c = self._command(k)
             for _ in range(self.substeps):  # step by step, as the plant rounds it
-                f = [c[0] + (f[0] - c[0]) * a, c[1] + (f[1] - c[1]) * a, c[2] + (f[2] - c[2]) * a,
-                     c[3] + (f[3] - c[3]) * a]  # fmt: skip
+                f = [motor_lag(c[0], f[0], a), motor_lag(c[1], f[1], a), motor_lag(c[2], f[2], a),
+                     motor_lag(c[3], f[3], a)]  # fmt: skip
             k += self.interval_us
         self._motor = f
 
@@ -259,7 +260,7 @@ class DelayCompensator:
         if prev is None or span > G.max_span_s or prev.p[2] < G.min_height_m or s.p[2] < G.min_height_m:
             return
         m, g, K = P.m, P.g, P.K
-        Jx, Jy, Jz = P.Jx, P.Jy, P.Jz
+        J = Jx, Jy, Jz = P.J
         _, L1, L2, L3 = self.estimator.L
         phi = [[0.0] * 4 for _ in range(6)]
         iv = [0.0, 0.0, 0.0]  # ∫ v dt
@@ -271,7 +272,7 @@ class DelayCompensator:
         while k < t_us:
             c = self._command(k)
             f0 = ps.f
-            fbar = [c[i] + (f0[i] - c[i]) * w for i in range(4)] if w else c
+            fbar = [motor_lag(c[i], f0[i], w) for i in range(4)] if w else c  # the lag's interval mean
             x0 = ps.x
             ps = self.step(ps, k)
             x1 = ps.x
@@ -289,17 +290,17 @@ class DelayCompensator:
                 phi[5][i] += L3[i] * fi * T / Jz
             for j in range(3):
                 iv[j] += 0.5 * (x0[3 + j] + x1[3 + j]) * T
-            for xx in (x0, x1):
-                p_, q_, r_ = xx[10], xx[11], xx[12]
-                ig[0] += 0.5 * T * (Jz - Jy) * q_ * r_
-                ig[1] += 0.5 * T * (Jx - Jz) * p_ * r_
-                ig[2] += 0.5 * T * (Jy - Jx) * p_ * q_
+            for xx in (x0, x1):  # ∫ ω × J ω dt by the trapezoid
+                g0, g1, g2 = gyroscopic(J, (xx[10], xx[11], xx[12]), 0.5 * T)
+                ig[0] += g0
+                ig[1] += g1
+                ig[2] += g2
             k += self.interval_us
         v0, v1, w0, w1 = prev.v, s.v, prev.omega, s.omega
+        # the translational balance (wrench_model.translational) integrated over the span, per unit mass
+        dv = (v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2])
         y = [
-            v1[0] - v0[0] + K[0] / m * iv[0],
-            v1[1] - v0[1] + K[1] / m * iv[1],
-            v1[2] - v0[2] + g * span + K[2] / m * iv[2],
+            *translational(1.0, g * span, (K[0] / m, K[1] / m, K[2] / m), dv, (iv[0], iv[1], iv[2])),
             w1[0] - w0[0] + ig[0] / Jx,
             w1[1] - w0[1] + ig[1] / Jy,
             w1[2] - w0[2] + ig[2] / Jz,

@@ -19,10 +19,10 @@ from companion.controller import Controller
 from companion.direct import sidecar_path
 from companion.estimation.passive import PassiveEstimate, estimate_absolute, estimate_relative
 from companion.estimation.wrench import WrenchEstimator
-from companion.fault_monitor import FaultMonitor
+from companion.fault_monitor import EventBook
 from companion.logs.flightlog import FlightLog, StateSeries
 from companion.logs.tlog_reader import LogError, TlogFile, dialect, read_tlog_all
-from companion.mission.metrics import estimate_convergence
+from companion.mission.metrics import estimate_convergence, surface_clearance
 from companion.mission.model import Mission
 from companion.mission.schema import ConfigError, load_mission
 from companion.reference import ReferenceGenerator
@@ -134,15 +134,15 @@ def wrench_along(state: StateSeries, motors, P) -> WrenchReplay:
     f_a = applied_thrusts(motors, t, P)
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.004
     est = WrenchEstimator(P, dt)
-    mon = FaultMonitor()
-    rho, sd, events = [], [], []
+    book = EventBook()
+    rho, sd = [], []
     for k in range(len(t)):
         e = est.update(tuple(state.v[k]), tuple(state.q[k]), tuple(state.omega[k]), float(state.p[k, 2]),
                        list(f_a[k - 1] if k else f_a[0]))  # fmt: skip
         rho.append(e.rho)
         sd.append(e.sd)
-        events += [(float(t[k]), text) for _, _, text in mon.update(float(t[k]), e.rho, e.sd)]
-    return WrenchReplay(t, np.array(rho), np.array(sd), events)
+        book.faults(float(t[k]), e.rho, e.sd)
+    return WrenchReplay(t, np.array(rho), np.array(sd), book.events)
 
 
 def _find_mission(path: Path, mission_path: str | None) -> tuple[Mission | None, str, dict]:
@@ -227,9 +227,7 @@ def planner_along(state: StateSeries, ms: Mission, aligned: bool, lookahead_s: f
     clearance = np.full((n, len(ms.obstacles)), np.inf)
     collisions = []
     for i, ob in enumerate(ms.obstacles):
-        d = np.hypot(p[:, 0] - ob.x, p[:, 1] - ob.y) - ob.r_c
-        below = p[:, 2] < ob.z_o
-        clearance[below, i] = d[below]
+        clearance[:, i] = surface_clearance(p, ob)
         inside = clearance[:, i] < 0.0
         edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
         for a, b in zip(edges[::2], edges[1::2]):
@@ -250,8 +248,8 @@ def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
     P, C = ms.vehicle, ms.controller
     ctrl = Controller(P, C, ms.obstacles)
     adapter = StateAdapter()
-    t, rho, u, z3, z4, rho_w, sd, events = [], [], [], [], [], [], [], []
-    monitor = FaultMonitor()
+    t, rho, u, z3, z4, rho_w, sd = [], [], [], [], [], [], []
+    book = EventBook()  # the fault reports, as the session booked them (no trap events here)
     by_us: dict[int, list[float]] = {}
     rho_by_ms: dict[int, tuple] = {}
     sent_u: dict[int, list[float]] = {}
@@ -282,11 +280,11 @@ def rerun_session(log: TlogFile, ms: Mission) -> RerunResult | None:
         z4.append(math.sqrt(sum(x * x for x in step.ftc.z4)))
         rho_w.append(step.wrench.rho)
         sd.append(step.wrench.sd)
-        events += [(st.t, text) for _, _, text in monitor.update(st.t, step.wrench.rho, step.wrench.sd)]
+        book.faults(st.t, step.wrench.rho, step.wrench.sd)
     if not sent_u or not t:
         return None
     r = RerunResult(np.array(t), np.array(rho), np.array(u), np.array(z3), np.array(z4), np.array(rho_w),
-                    np.array(sd), events)  # fmt: skip
+                    np.array(sd), book.events)  # fmt: skip
     for us, rec in sent_u.items():
         mine = by_us.get(us)
         if mine is None:

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.mission.metrics import compute_metrics
+from companion.mission.metrics import compute_metrics, inside_cylinder
 from companion.mission.model import Criteria
 from companion.mission.runner import RunResult
 
@@ -110,8 +110,7 @@ def reference_in_obstacle(r: RunResult) -> bool:
     """Whether the planner's reference p_d itself entered a collision cylinder (below its
     top): a planning failure rather than a tracking one."""
     pd = r.log["p_d"]
-    return any(bool(((np.hypot(pd[:, 0] - ob.x, pd[:, 1] - ob.y) < ob.r_c) & (pd[:, 2] < ob.z_o)).any())
-               for ob in r.mission.obstacles)  # fmt: skip
+    return any(bool(inside_cylinder(pd, ob).any()) for ob in r.mission.obstacles)
 
 
 def _tail_error(t: np.ndarray, rho: np.ndarray, est: np.ndarray, r: RunResult) -> float | None:

@@ -3,7 +3,7 @@ companion flies position setpoints, a stock PX4 flies the motors, and ρ̂ ± σ
 what PX4 reports. Pure: no sockets, no wall clock; time is the autopilot's own
 (time_boot_ms / time_usec), so a lockstep SITL running faster than real time is fine.
 
-The wrench balance is the direct-mode estimator's (companion.estimation.wrench):
+The wrench balance is the direct-mode estimator's (companion.estimation.wrench_model):
 
     w = [u; τ] = L · diag(f_a) · ρ,   u = m f_s,z + (K v)·R e3,   τ = J ω̇ + ω × J ω
 
@@ -56,6 +56,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from companion import frames
+from companion.estimation.wrench_model import collective, thrust_axis, torque
 from companion.fault_monitor import FaultMonitor
 from companion.vehicle import VehicleParams, command_to_thrust, effectiveness_matrix, invert4
 from companion.wire import full_scale_thrust
@@ -471,7 +472,7 @@ class LiveEstimator:
             self._count("skipped: no recent attitude")
             return
         qw, qx, qy, qz = self._q[1]
-        e3x, e3y, e3z = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+        e3x, e3y, e3z = e3 = thrust_axis((qw, qx, qy, qz))
         pv = self._pv if self._pv is not None and t - self._pv[0] <= hold else None
         K = P.K
         if self._imu_seen:
@@ -487,13 +488,11 @@ class LiveEstimator:
                 self._count("skipped: no recent velocity")
                 return
             a, vf = lift.out, lift.xf
-            u = ((P.m * a[0] + K[0] * vf[0]) * e3x + (P.m * a[1] + K[1] * vf[1]) * e3y
-                 + (P.m * (a[2] + P.g) + K[2] * vf[2]) * e3z)  # fmt: skip
+            u = collective(P.m, P.g, K, (a[0], a[1], a[2]), (vf[0], vf[1], vf[2]), e3)
         rs = self._rates
         dp, dq, dr = rs.out
         p_, q_, r_ = rs.xf
-        Jx, Jy, Jz = P.Jx, P.Jy, P.Jz
-        w = (u, Jx * dp + (Jz - Jy) * q_ * r_, Jy * dq + (Jx - Jz) * p_ * r_, Jz * dr + (Jy - Jx) * p_ * q_)
+        w = (u, *torque(P.J, (dp, dq, dr), (p_, q_, r_)))
         fr, fl = rs.ff, lift.ff
         # frozen on the ground and at low thrust, then held off while the filters settle
         height = pv[1][2] if pv is not None else -math.inf

@@ -1,7 +1,7 @@
 """Passive motor-effectiveness estimation from recorded flight (no control authority):
 what replay and offboard mode can say about ρ without flying the adaptive law.
 
-Absolute (the vehicle model is known). The truth model's wrench balance
+Absolute (the vehicle model is known). The truth model's wrench balance (wrench_model.py)
 
     w = [u; τ] = L · diag(f) · ρ,   u = (m (a + g e3) + K v) · R e3,   τ = J ω̇ + ω × J ω
 
@@ -66,10 +66,16 @@ def _smooth(x: np.ndarray, n: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)[:, None]
 
 
+def _model():
+    """wrench_model's functions over arrays (its interpreted copy: the compiled one takes floats)."""
+    from companion import arraymode
+
+    return arraymode.modules().wrench_model
+
+
 def _rotate_e3(q: np.ndarray) -> np.ndarray:
     """R(q) e3 for each quaternion (w, x, y, z): the body thrust axis in the world."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+    return np.stack(_model().thrust_axis((q[:, 0], q[:, 1], q[:, 2], q[:, 3])), axis=1)
 
 
 def applied_thrusts(motors: MotorSeries, t: np.ndarray, p: VehicleParams) -> np.ndarray:
@@ -81,8 +87,9 @@ def applied_thrusts(motors: MotorSeries, t: np.ndarray, p: VehicleParams) -> np.
     f = np.empty_like(fc)
     f[0] = fc[0]
     a = np.exp(-np.diff(t, prepend=t[0]) / p.motor_tau)
+    lag = _model().motor_lag
     for k in range(1, len(t)):  # the command in force over (t_{k-1}, t_k] is fc[k-1]
-        f[k] = fc[k - 1] + (f[k - 1] - fc[k - 1]) * a[k]
+        f[k] = lag(fc[k - 1], f[k - 1], a[k])
     return f
 
 
@@ -98,12 +105,10 @@ def estimate_absolute(state: StateSeries, motors: MotorSeries, p: VehicleParams,
     w = _smooth(state.omega, ns)
     acc = np.gradient(v, t, axis=0)
     wdot = np.gradient(w, t, axis=0)
-    J = np.array(p.J)
-    K = np.array(p.K)
+    W3 = _model()  # the wrench balance (wrench_model.py), a column per component
     e3 = _rotate_e3(state.q)
-    u_meas = np.einsum("ij,ij->i", p.m * (acc + np.array([0.0, 0.0, p.g])) + K * v, e3)
-    tau = wdot * J + np.cross(w, w * J)
-    y = np.column_stack([u_meas, tau])  # (N, 4)
+    u_meas = W3.collective(p.m, p.g, p.K, tuple(acc.T), tuple(v.T), tuple(e3.T))
+    y = np.column_stack([u_meas, *W3.torque(p.J, tuple(wdot.T), tuple(w.T))])  # (N, 4)
     f = applied_thrusts(motors, t, p)  # (N, 4)
     L = np.array(effectiveness_matrix(p))  # rows [u, τx, τy, τz]
     hover = p.m * p.g / 4.0

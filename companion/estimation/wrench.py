@@ -1,7 +1,7 @@
 """Online motor-effectiveness estimate from the wrench balance (issue #7), with a
 standard deviation per motor. Pure: no I/O.
 
-The truth model's wrench is linear in ρ (SPEC §4):
+The truth model's wrench is linear in ρ (SPEC §4; stated once in wrench_model.py):
 
     w = [u; τ] = L · diag(f_a) · ρ,   u = (m (a + g e3) + K v) · R e3,   τ = J ω̇ + ω × J ω
 
@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.estimation.wrench_model import collective, thrust_axis, torque
 from companion.vehicle import VehicleParams, effectiveness_matrix, invert4
 from companion.xmath import anyof, both, clamp, either, fmin, negate, where, wherei
 
@@ -114,15 +115,9 @@ class WrenchEstimator:
         live = both(ok, negate(held))
         if not anyof(live):
             return WrenchEstimate(list(self.rho), [math.sqrt(x) for x in self.var], False)
-        qw, qx, qy, qz = q
-        e3x, e3y, e3z = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
-        m, K = P.m, P.K
-        u = (m * ax + K[0] * vf[0]) * e3x + (m * ay + K[1] * vf[1]) * e3y + (m * (az + P.g) + K[2] * vf[2]) * e3z
-        Jx, Jy, Jz = P.Jx, P.Jy, P.Jz
-        p_, q_, r_ = wf
-        tx = Jx * dp + (Jz - Jy) * q_ * r_
-        ty = Jy * dq + (Jx - Jz) * p_ * r_
-        tz = Jz * dr + (Jy - Jx) * p_ * q_
+        # the wrench balance (companion/estimation/wrench_model.py) on the filtered signals
+        u = collective(P.m, P.g, P.K, (ax, ay, az), (vf[0], vf[1], vf[2]), thrust_axis(q))
+        tx, ty, tz = torque(P.J, (dp, dq, dr), (wf[0], wf[1], wf[2]))
         Li = self.Linv
         dtq = G.q * self.dt
         rho, var, rr, mean = self.rho, self.var, self.r, self.mean_innov

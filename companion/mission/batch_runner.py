@@ -16,9 +16,9 @@ from functools import partial
 
 import numpy as np
 
-from companion.fault_monitor import FaultMonitor
+from companion.fault_monitor import EventBook
 from companion.mission.model import Mission
-from companion.mission.runner import LOG_COLUMNS, RunLog, RunResult, column_slices
+from companion.mission.runner import LOG_COLUMNS, RunLog, RunResult, collision_events, column_slices
 from sim_bridge.batch import BatchPlant, padded_obstacles
 
 LOG_BLOCK = 64  # ticks of log rows gathered before they are transposed into each scenario's log
@@ -75,8 +75,8 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
     sensor = _BatchSensor(A, ms0.noise, [m.seed for m in mss], steps * plant.dt, n_ticks)
     target = _padded_target(A, mss)
     faults = plant.faults
-    monitors = _Monitors(n)
-    events: list[list[tuple[float, str]]] = [[] for _ in mss]
+    monitors = _Monitors(A, n)
+    books = monitors.books
     trapped_prev = np.zeros(n, dtype=bool)
     # The log, compact (fresh memory is slow to map here): floats per scenario only for the
     # columns that need them; time and tick time once for all, flags as booleans, and ρ(t)
@@ -109,10 +109,10 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
             tick_s = time.perf_counter() - t0  # the whole batch's update
             f_cmd = A.wire.decode_commands(A.wire.encode_commands(step.f, P), P)
             trapped = np.broadcast_to(np.asarray(step.ref.trapped, dtype=bool), (n,))
-            for i in np.flatnonzero(trapped != trapped_prev).tolist():
-                events[i].append((t, "trap detected" if trapped[i] else "trap left"))
+            for i in np.flatnonzero(trapped != trapped_prev).tolist():  # where the flag changed
+                books[i].trap(t, bool(trapped[i]))
             trapped_prev = trapped.copy()
-            monitors.update(t, step.wrench, events)
+            monitors.update(t, step.wrench)
             rho = faults.rho(t)
             sat = plant.step(f_cmd) if k < n_ticks - 1 else False
             row = A.runner.log_row(t, truth, step, tgt, rho, f_cmd, plant.f, sat, tick_s, euler)
@@ -133,7 +133,7 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
     out = []
     for i, m in enumerate(mss):
         world = plant.worlds[i]
-        ev = events[i] + [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in world.collisions]
+        ev = books[i].events + collision_events(world.collisions)
         ev.sort()
         extra: dict = {"t": t_col, "tick_s": tick_col}
         for c, name in enumerate(flag_names):
@@ -170,31 +170,33 @@ def _target_column(A, m: Mission, t: np.ndarray) -> np.ndarray:
 
 
 class _Monitors:
-    """One FaultMonitor per scenario, called only where its update can do something: where
-    some motor meets its rule's condition (a report or recovery pending) or holds a pending
-    start. Elsewhere update() would change nothing and report nothing, so the events are the
-    single run's. The monitors' own state is mirrored into arrays after each call."""
+    """One EventBook (its FaultMonitor) per scenario, called only where its update can do
+    something: where some motor meets its rule's condition (fault_monitor.motor_condition,
+    over the arrays) or holds a pending start. Elsewhere update() would change nothing and
+    report nothing, so the events are the single run's. The monitors' own state is mirrored
+    into arrays after each call."""
 
-    def __init__(self, n: int) -> None:
-        self.mons = [FaultMonitor() for _ in range(n)]
-        m = self.mons[0]
-        self.threshold, self.recover = m.threshold, m.threshold + m.margin
+    def __init__(self, A, n: int) -> None:
+        self.books = [EventBook() for _ in range(n)]
+        m = self.books[0].monitor
+        self.threshold, self.margin = m.threshold, m.margin
+        self.condition = A.fault_monitor.motor_condition  # the rule's source, over arrays
         self.faulty = np.zeros((4, n), dtype=bool)  # motor i of scenario k reported
         self.pending = np.zeros((4, n), dtype=bool)  # … or its hold time running
 
-    def update(self, t: float, we, events: list[list[tuple[float, str]]]) -> None:
+    def update(self, t: float, we) -> None:
         n = self.faulty.shape[1]
         R = np.array(np.broadcast_arrays(*we.rho, np.zeros(n)))[:4]
         S = np.array(np.broadcast_arrays(*we.sd, np.zeros(n)))[:4]
-        cond = np.where(self.faulty, R > self.recover, (R < self.threshold) & (R + 2.0 * S < 1.0))
+        cond = self.condition(self.faulty, R, S, self.threshold, self.margin)
         todo = np.flatnonzero((cond | self.pending).any(axis=0))
         for k in todo.tolist():
-            mon = self.mons[k]
-            for _, _, text in mon.update(t, R[:, k].tolist(), S[:, k].tolist()):
-                events[k].append((t, text))
+            book = self.books[k]
+            book.faults(t, R[:, k].tolist(), S[:, k].tolist())
+            mon = book.monitor
             for i in range(4):
                 self.faulty[i, k] = i in mon.faulty
-                self.pending[i, k] = i in mon._since
+                self.pending[i, k] = mon.pending(i)
 
 
 class _BatchSensor:

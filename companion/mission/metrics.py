@@ -18,6 +18,39 @@ from sim_bridge.dynamics import SOFT_TOUCHDOWN_MPS
 CONVERGE_TOL = 0.05  # ρ̂ within this of ρ counts as converged
 
 
+# Clearance geometry (SPEC §9), the one statement metrics, replay and the campaign outcome use:
+# a cylinder (x, y, r_c, top z_o) counts only below its top.
+
+
+def axis_distance(p: np.ndarray, ob) -> np.ndarray:
+    """Horizontal distance of each position (N, 3) from the obstacle's axis."""
+    return np.hypot(p[:, 0] - ob.x, p[:, 1] - ob.y)
+
+
+def axis_clearance(p: np.ndarray, ob) -> np.ndarray:
+    """The axis distance below the obstacle's top, inf above it."""
+    return np.where(p[:, 2] < ob.z_o, axis_distance(p, ob), np.inf)
+
+
+def surface_clearance(p: np.ndarray, ob) -> np.ndarray:
+    """Distance to the cylinder's surface (axis clearance − r_c; negative inside, inf above the top)."""
+    return axis_clearance(p, ob) - ob.r_c
+
+
+def inside_cylinder(p: np.ndarray, ob) -> np.ndarray:
+    """Where the position is inside the collision cylinder (within r_c, below the top)."""
+    return axis_clearance(p, ob) < ob.r_c
+
+
+def min_clearance_per_obstacle(p: np.ndarray, obstacles) -> list[float | None]:
+    """Each obstacle's least axis clearance over the path (None: never below its top)."""
+    out: list[float | None] = []
+    for ob in obstacles:
+        below = p[:, 2] < ob.z_o
+        out.append(float(axis_distance(p, ob)[below].min()) if below.any() else None)
+    return out
+
+
 def _opt(x: float | None, nd: int = 6) -> float | None:
     return None if x is None else round(float(x), nd)
 
@@ -57,13 +90,10 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
     z4 = np.linalg.norm(L["z4"], axis=1)
     dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
 
-    clear = []
+    clear = min_clearance_per_obstacle(p, ms.obstacles)
     height_near = []
     for ob in ms.obstacles:
-        d = np.hypot(p[:, 0] - ob.x, p[:, 1] - ob.y)
-        below = p[:, 2] < ob.z_o
-        clear.append(float(d[below].min()) if below.any() else None)
-        near = d < ob.r_p
+        near = axis_distance(p, ob) < ob.r_p
         height_near.append(float(p[near, 2].max()) if near.any() else None)
     finite_clear = [c for c in clear if c is not None]
     min_clear = min(finite_clear) if finite_clear else None

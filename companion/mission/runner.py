@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from companion.controller import Controller
-from companion.fault_monitor import FaultMonitor
+from companion.fault_monitor import EventBook
 from companion.frames import quat_to_euler
 from companion.mission.model import Mission
 from companion.state import VehicleState
@@ -104,9 +104,8 @@ class Flight:
         self.ctrl = Controller(ms.vehicle, ms.controller, ms.obstacles)
         self.n_ticks = int(round(ms.duration_s * 1e6 / sim.interval_us)) + 1
         self.rows: list[tuple] = []
-        self.events: list[tuple[float, str]] = []
-        self.trapped_prev = False
-        self.monitor = FaultMonitor()
+        self.book = EventBook()
+        self.events: list[tuple[float, str]] = self.book.events
         self._tick: tuple = ()
 
     def control(self) -> list[float]:
@@ -121,11 +120,8 @@ class Flight:
         step = ctrl.update(st, target)
         tick_s = time.perf_counter() - t0
         f_cmd = decode_commands(encode_commands(step.f, ms.vehicle), ms.vehicle)
-        if step.ref.trapped != self.trapped_prev:
-            self.events.append((t, "trap detected" if step.ref.trapped else "trap left"))
-            self.trapped_prev = step.ref.trapped
-        for _, _, text in self.monitor.update(t, step.wrench.rho, step.wrench.sd):
-            self.events.append((t, text))
+        self.book.trap(t, step.ref.trapped)
+        self.book.faults(t, step.wrench.rho, step.wrench.sd)
         self._tick = (t, truth, step, target, ms.faults.rho(t), f_cmd, tick_s)
         return f_cmd
 
@@ -187,9 +183,13 @@ def log_row(t, truth: VehicleState | None, step, target, rho, f_cmd, f_act, plan
 _NO_TRUTH = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
+def collision_events(collisions: list[Collision]) -> list[tuple[float, str]]:
+    """Each collision as the event every runner lists (in-process, batch, over UDP)."""
+    return [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in collisions]
+
+
 def finish(ms: Mission, variant: str, rows, sim: SimEngine, events, wall: float, reanchors: int) -> RunResult:
-    for c in sim.world.collisions:
-        events.append((c.t, f"collision with obstacle {c.obstacle + 1}"))
+    events += collision_events(sim.world.collisions)
     events.sort()
     return RunResult(
         ms, variant, RunLog(np.array(rows, dtype=float)), list(sim.world.collisions), list(sim.impacts), wall,

@@ -18,7 +18,7 @@ import numpy as np
 from companion.direct import run_direct
 from companion.frames import quat_to_euler
 from companion.mission.model import Mission
-from companion.mission.runner import SLICES, RunLog, RunResult
+from companion.mission.runner import SLICES, RunLog, RunResult, collision_events
 from sim_bridge.world import Collision
 
 
@@ -153,7 +153,7 @@ def merge(ms: Mission, variant: str, res, truth: dict, wall: float) -> RunResult
         data[:, SLICES["plant_saturated"]] = truth["plant_saturated"][idx, None]
     meta = json.loads(str(truth["meta"]))
     collisions = [Collision(c["t"], c["obstacle"], tuple(c["position"])) for c in meta["collisions"]]
-    events = list(res.events) + [(c.t, f"collision with obstacle {c.obstacle + 1}") for c in collisions]
+    events = list(res.events) + collision_events(collisions)
     events.sort()
     impacts = [tuple(i) for i in meta["impacts"]]
     r = RunResult(ms, variant, RunLog(data), collisions, impacts, wall, res.reanchors, res.completed, events)

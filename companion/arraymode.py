@@ -37,6 +37,7 @@ MODULES = (
     "companion.controller",
     "companion.target",
     "companion.wire",
+    "sim_bridge.world",
     "sim_bridge.dynamics",
     "sim_bridge.faults",
     "sim_bridge.sensors",

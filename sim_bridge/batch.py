@@ -18,7 +18,7 @@ import numpy as np
 from companion import arraymode
 from companion.mission.model import Mission
 from sim_bridge.dynamics import PlantState
-from sim_bridge.world import World
+from sim_bridge.world import World, cylinder
 
 INF = math.inf
 
@@ -77,10 +77,6 @@ def _shape(o) -> tuple[float, float, float, float, float]:
     return (o.x, o.y, o.z_o, o.r_p, o.r_c)
 
 
-def _cylinder(o) -> tuple[float, float, float, float]:
-    return (o.x, o.y, o.z_o, o.r_c * o.r_c)  # as World keeps it
-
-
 class BatchPlant:
     """The truth models of N scenarios (one vehicle, physics rate and control interval),
     advanced one control interval at a time."""
@@ -105,7 +101,7 @@ class BatchPlant:
         n_ob = max((len(m.obstacles) for m in mss), default=0)
         self._cyl = []  # (x, y, z_o, r_c²) per obstacle slot; a padding cylinder is never entered
         for j in range(n_ob):
-            got = [(1e6, 1e6, -INF, 0.0) if j >= len(m.obstacles) else _cylinder(m.obstacles[j]) for m in mss]
+            got = [(1e6, 1e6, -INF, 0.0) if j >= len(m.obstacles) else cylinder(m.obstacles[j]) for m in mss]
             self._cyl.append(tuple(_col(c) for c in zip(*got)))
         self._inside = np.zeros(self.n, dtype=bool)  # some World has a cylinder entered
         self.k = 0  # control intervals done
@@ -117,12 +113,13 @@ class BatchPlant:
         c, sat = plant.clip(thrusts)
         x, f, landed = self.x, self.f, self.landed
         k0 = self.k * self.steps
-        # the collision test only in intervals where some cylinder is within reach (as the single run)
-        reach = 2.0 * np.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5]) * (self.steps * dt) + 0.1
+        # the collision test only in intervals where some cylinder is within reach (World.may_enter's
+        # test, over the arrays)
+        W = self.A.world
+        reach = W.reach_m(x[3], x[4], x[5], self.steps, dt)
         near = self._inside.copy()
-        for ox, oy, zo, rc2 in self._cyl:
-            dx, dy, r = x[0] - ox, x[1] - oy, np.sqrt(rc2) + reach
-            near |= (x[2] < zo + reach) & (dx * dx + dy * dy < r * r)
+        for cyl in self._cyl:
+            near |= W.within(cyl, x[0], x[1], x[2], reach)
         check = bool(near.any())
         for j in range(self.steps):
             t = (k0 + j) * dt
@@ -148,9 +145,8 @@ class BatchPlant:
         """World.check where a scenario is inside a collision cylinder or just left one."""
         px, py, pz = x[0], x[1], x[2]
         hit = self._inside.copy()
-        for ox, oy, zo, rc2 in self._cyl:
-            dx, dy = px - ox, py - oy
-            hit |= (pz < zo) & (dx * dx + dy * dy < rc2)
+        for cyl in self._cyl:
+            hit |= self.A.world.inside(cyl, px, py, pz)  # World.check's test, over the arrays
         if not hit.any():
             return
         for i in np.flatnonzero(hit).tolist():

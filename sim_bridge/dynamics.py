@@ -211,8 +211,7 @@ class QuadrotorPlant:
         ks: tuple[Stage, Stage, Stage, float] = ZERO_INPUTS
         if world is not None:
             # skip the per-step collision test when no cylinder is within reach this interval
-            reach = 2.0 * math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5]) * n * dt + 0.1
-            if not world.near(x, reach):
+            if not world.may_enter(x, n, dt):
                 world = None
         for j in range(n):
             t = (k0 + j) * dt

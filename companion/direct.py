@@ -104,30 +104,8 @@ def run_direct(
     ms = mission.variant(variant)
     P, C = ms.vehicle, ms.controller
     fs_cfg = failsafe or FailsafeConfig()
-    comp = None
-    if latency_budget_s is not None:
-        if not 0.0 <= latency_budget_s <= MAX_BUDGET_S or latency_budget_s >= fs_cfg.link_timeout_s:
-            raise ValueError(f"latency budget {latency_budget_s:g} s: between 0 and {MAX_BUDGET_S:g} s and "
-                             f"below the link timeout {fs_cfg.link_timeout_s:g} s")  # fmt: skip
-        # the simulator's control interval (whole physics steps, as sim-bridge makes it)
-        steps = max(1, int(round(ms.physics_rate_hz / C.ftc_rate_hz)))
-        comp = DelayCompensator(P, int(round(steps * 1e6 / ms.physics_rate_hz)), latency_budget_s, steps)
-    tlog = TlogWriter(tlog_path) if tlog_path else None
-    link = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, bind=("127.0.0.1", 0), peer=sim, tlog=tlog)
-    # raw IMU and GPS are for an autopilot's estimator; direct mode records them unread
-    link.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_GPS})
-    link.spin_s = 0.002 if comp is None else 0.0  # commands due later need no µs wake-ups
-    link.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-                               mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # fmt: skip
-    link.allowed = {(1, 1)}  # state only from the simulator (sim-bridge is system 1, component 1)
-    if signing_key is not None:
-        link.setup_signing(signing_key)
-    # the GCS output; without a GCS its messages still go to the tlog, so a replay finds ρ̂
-    out = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, peer=gcs, tlog=tlog) if gcs or tlog else None
-    if out is not None:
-        out.record_unsent = True
-    if tlog_path:
-        write_sidecar(tlog_path, ms, variant)
+    comp = _compensator(ms, latency_budget_s, fs_cfg)
+    link, out = _endpoints(ms, variant, sim, tlog_path, gcs, signing_key, comp)
     ctrl = Controller(P, C, ms.obstacles)
     adapter = StateAdapter()
     # hot callables bound once (and, with APF_LOOP_PROFILE set, timed: companion.loopprof)
@@ -238,6 +216,44 @@ def run_direct(
         book(st, step, target, f_cmd, tick_s, slot_us)
         return f_cmd
 
+    def silent(now: float) -> None:
+        """No state this wait: before the first, the hello again; after it, past the state
+        timeout the companion stops, past the link timeout the failsafe (level, then down)."""
+        nonlocal next_hello, failsafe_since, fs_base, next_resend
+        lost = now - last_state_wall
+        if lost > state_timeout_s:
+            if out is not None:
+                out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
+            raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
+        if not res.ticks:  # no state yet: the hello may have been lost, say it again
+            if now >= next_hello:
+                link.send(heartbeat)
+                next_hello = now + HELLO_PERIOD_S
+            return
+        if lost <= fs_cfg.link_timeout_s:
+            return
+        if failsafe_since is None:
+            failsafe_since = now
+            if comp is not None:  # failsafe commands go after the whole schedule
+                fs_base = (comp.stamps[-1] if comp.stamps else last_us) + comp.interval_us
+            text = f"failsafe: no state for {fs_cfg.link_timeout_s:g} s, holding level, then descending"
+            res.events.append((last_us * 1e-6, text))
+            res.failsafes += 1
+            if out is not None:
+                out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, text))
+        if now >= next_resend and last_us < end_us:
+            # stamped with the last state's time: a lockstep simulator still waits for it;
+            # with a latency budget, after the whole schedule (due at once, and newer)
+            f_fs = failsafe_thrusts(lift, rho_last, P.f_max, now - failsafe_since, fs_cfg)
+            u_fs = encode_commands(f_fs, P)
+            stamp = last_us
+            if comp is not None:
+                stamp = fs_base + int((now - failsafe_since) * 1e6)
+                comp.record(stamp, decode_commands(u_fs, P))
+            link.send(mavlink.MAVLink_hil_actuator_controls_message(
+                stamp, u_fs + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
+            next_resend = now + fs_cfg.resend_s
+
     try:
         while True:
             now = perf()
@@ -294,41 +310,8 @@ def run_direct(
                 book(st, step, target, dec_commands(u, P), tick_s, us)
                 if finished(st, us):
                     return res
-            if got:
-                continue
-            now = perf()
-            lost = now - last_state_wall
-            if lost > state_timeout_s:
-                if out is not None:
-                    out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
-                raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
-            if not res.ticks:  # no state yet: the hello may have been lost, say it again
-                if now >= next_hello:
-                    link.send(heartbeat)
-                    next_hello = now + HELLO_PERIOD_S
-                continue
-            if lost > fs_cfg.link_timeout_s:
-                if failsafe_since is None:
-                    failsafe_since = now
-                    if comp is not None:  # failsafe commands go after the whole schedule
-                        fs_base = (comp.stamps[-1] if comp.stamps else last_us) + comp.interval_us
-                    text = f"failsafe: no state for {fs_cfg.link_timeout_s:g} s, holding level, then descending"
-                    res.events.append((last_us * 1e-6, text))
-                    res.failsafes += 1
-                    if out is not None:
-                        out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, text))
-                if now >= next_resend and last_us < end_us:
-                    # stamped with the last state's time: a lockstep simulator still waits for it;
-                    # with a latency budget, after the whole schedule (due at once, and newer)
-                    f_fs = failsafe_thrusts(lift, rho_last, P.f_max, now - failsafe_since, fs_cfg)
-                    u_fs = encode_commands(f_fs, P)
-                    stamp = last_us
-                    if comp is not None:
-                        stamp = fs_base + int((now - failsafe_since) * 1e6)
-                        comp.record(stamp, decode_commands(u_fs, P))
-                    link.send(mavlink.MAVLink_hil_actuator_controls_message(
-                        stamp, u_fs + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
-                    next_resend = now + fs_cfg.resend_s
+            if not got:
+                silent(perf())
     except KeyboardInterrupt:  # SIGINT, or SIGTERM through companion.signals: keep what was flown
         res.interrupted = True
         if out is not None:
@@ -340,16 +323,59 @@ def run_direct(
             prof.stop(res.ticks)
             prof.write()
         res.reanchors = ctrl.ref.reanchor_count
-        for why, n in adapter.rejected.items():
-            link.stats.rejected_by[why] = link.stats.rejected_by.get(why, 0) + n
-            link.stats.rx_rejected += n
-        link.stats.rx_stale += adapter.stale
-        if nonfinite:
-            link.stats.rejected_by["controller output not finite (failsafe thrust sent)"] = nonfinite
-        res.link = link.stats.as_dict()
-        if comp is not None:
-            res.compensation = {"latency_budget_s": comp.budget_us * 1e-6, **comp.stats.as_dict()}
-            res.link["compensation"] = res.compensation
-        link.close()
-        if out is not None:
-            out.sock.close()
+        _close(res, link, out, adapter, comp, nonfinite)
+
+
+def _compensator(ms: Mission, latency_budget_s: float | None, fs_cfg: FailsafeConfig) -> DelayCompensator | None:
+    """The delay compensator for a latency budget (None without one), on the simulator's
+    control interval (whole physics steps, as sim-bridge makes it)."""
+    if latency_budget_s is None:
+        return None
+    if not 0.0 <= latency_budget_s <= MAX_BUDGET_S or latency_budget_s >= fs_cfg.link_timeout_s:
+        raise ValueError(f"latency budget {latency_budget_s:g} s: between 0 and {MAX_BUDGET_S:g} s and "
+                         f"below the link timeout {fs_cfg.link_timeout_s:g} s")  # fmt: skip
+    steps = max(1, int(round(ms.physics_rate_hz / ms.controller.ftc_rate_hz)))
+    return DelayCompensator(ms.vehicle, int(round(steps * 1e6 / ms.physics_rate_hz)), latency_budget_s, steps)
+
+
+def _endpoints(ms: Mission, variant: str, sim: tuple[str, int], tlog_path: str | None, gcs: tuple[str, int] | None,
+               signing_key: bytes | None,
+               comp: DelayCompensator | None) -> tuple[UdpEndpoint, UdpEndpoint | None]:  # fmt: skip
+    """The simulator link and the GCS output (None without a GCS or a tlog), both recorded
+    to the tlog; the sidecar written beside it."""
+    tlog = TlogWriter(tlog_path) if tlog_path else None
+    link = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, bind=("127.0.0.1", 0), peer=sim, tlog=tlog)
+    # raw IMU and GPS are for an autopilot's estimator; direct mode records them unread
+    link.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_GPS})
+    link.spin_s = 0.002 if comp is None else 0.0  # commands due later need no µs wake-ups
+    link.fast_ids = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                               mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})  # fmt: skip
+    link.allowed = {(1, 1)}  # state only from the simulator (sim-bridge is system 1, component 1)
+    if signing_key is not None:
+        link.setup_signing(signing_key)
+    # the GCS output; without a GCS its messages still go to the tlog, so a replay finds ρ̂
+    out = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, peer=gcs, tlog=tlog) if gcs or tlog else None
+    if out is not None:
+        out.record_unsent = True
+    if tlog_path:
+        write_sidecar(tlog_path, ms, variant)
+    return link, out
+
+
+def _close(res: DirectResult, link: UdpEndpoint, out: UdpEndpoint | None, adapter: StateAdapter,
+           comp: DelayCompensator | None, nonfinite: int) -> None:  # fmt: skip
+    """After the flight: the link's statistics (with the adapter's rejections and the
+    compensator's counts) into the result, the sockets closed."""
+    for why, n in adapter.rejected.items():
+        link.stats.rejected_by[why] = link.stats.rejected_by.get(why, 0) + n
+        link.stats.rx_rejected += n
+    link.stats.rx_stale += adapter.stale
+    if nonfinite:
+        link.stats.rejected_by["controller output not finite (failsafe thrust sent)"] = nonfinite
+    res.link = link.stats.as_dict()
+    if comp is not None:
+        res.compensation = {"latency_budget_s": comp.budget_us * 1e-6, **comp.stats.as_dict()}
+        res.link["compensation"] = res.compensation
+    link.close()
+    if out is not None:
+        out.sock.close()

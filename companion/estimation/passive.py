@@ -78,6 +78,11 @@ def _rotate_e3(q: np.ndarray) -> np.ndarray:
     return np.stack(_model().thrust_axis((q[:, 0], q[:, 1], q[:, 2], q[:, 3])), axis=1)
 
 
+def measured_collective(p: VehicleParams, acc: np.ndarray, v: np.ndarray, e3: np.ndarray) -> np.ndarray:
+    """u = (m (a + g e3) + K v) · R e3 per sample (wrench_model.collective over the (N, 3) arrays)."""
+    return _model().collective(p.m, p.g, p.K, tuple(acc.T), tuple(v.T), tuple(e3.T))
+
+
 def applied_thrusts(motors: MotorSeries, t: np.ndarray, p: VehicleParams) -> np.ndarray:
     """Commanded thrusts held at the state times, through the nominal first-order lag."""
     f_cmd = thrust_from_command(motors.u[:, :4], full_scale_thrust(p), p.thrust_curve_k)
@@ -105,10 +110,8 @@ def estimate_absolute(state: StateSeries, motors: MotorSeries, p: VehicleParams,
     w = _smooth(state.omega, ns)
     acc = np.gradient(v, t, axis=0)
     wdot = np.gradient(w, t, axis=0)
-    W3 = _model()  # the wrench balance (wrench_model.py), a column per component
-    e3 = _rotate_e3(state.q)
-    u_meas = W3.collective(p.m, p.g, p.K, tuple(acc.T), tuple(v.T), tuple(e3.T))
-    y = np.column_stack([u_meas, *W3.torque(p.J, tuple(wdot.T), tuple(w.T))])  # (N, 4)
+    u_meas = measured_collective(p, acc, v, _rotate_e3(state.q))
+    y = np.column_stack([u_meas, *_model().torque(p.J, tuple(wdot.T), tuple(w.T))])  # (N, 4)
     f = applied_thrusts(motors, t, p)  # (N, 4)
     L = np.array(effectiveness_matrix(p))  # rows [u, τx, τy, τz]
     hover = p.m * p.g / 4.0

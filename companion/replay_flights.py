@@ -207,7 +207,7 @@ def model_fit(state: StateSeries | None, motors: MotorSeries | None, P: VehicleP
     fly = np.zeros(len(t), dtype=bool)
     for fl in flights:
         fly |= (t >= fl.t_start) & (t <= fl.t_end)
-    from companion.estimation.passive import _hold
+    from companion.estimation.passive import _hold, measured_collective
 
     u = _hold(motors.t, motors.u[:, :4], t)
     fly &= np.all(u > min_command, axis=1) & steady_mask(state, t)
@@ -218,7 +218,7 @@ def model_fit(state: StateSeries | None, motors: MotorSeries | None, P: VehicleP
     v = _smooth(state.v, ns)
     acc = np.gradient(v, t, axis=0) if len(t) > 2 else np.zeros_like(v)
     e3 = _rotate_e3(state.q)
-    lift = np.einsum("ij,ij->i", P.m * (acc + np.array([0.0, 0.0, P.g])) + np.array(P.K) * v, e3)
+    lift = measured_collective(P, acc, v, e3)  # the wrench balance's u (estimation/wrench_model.py)
     fs = full_scale_thrust(P)
     thrust = thrust_from_command(u, fs, P.thrust_curve_k).sum(axis=1)
     lf, th = lift[fly], thrust[fly]

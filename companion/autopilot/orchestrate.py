@@ -23,6 +23,7 @@ import numpy as np
 from companion.autopilot import px4 as px4_sitl
 from companion.autopilot.flight import FlightError, FlightRecord, Px4Offboard, fly_mission
 from companion.link import mavlink
+from companion.mission.metrics import min_clearance_per_obstacle
 from companion.mission.model import Mission
 from companion.mission.udp_runner import stop
 from companion.wire import full_scale_thrust
@@ -288,13 +289,8 @@ def path_metrics(ms: Mission, t: np.ndarray, p: np.ndarray, collisions: list[tup
     mission. collisions: (mission time, obstacle index) of each entry into a cylinder."""
     mission = (t >= 0.0) & (t <= ms.duration_s)
     tm, pm = t[mission], p[mission]
-    clear, surf = [], []
-    for ob in ms.obstacles:
-        d = np.hypot(p[:, 0] - ob.x, p[:, 1] - ob.y)
-        below = p[:, 2] < ob.z_o
-        c = float(d[below].min()) if below.any() else None
-        clear.append(c)
-        surf.append(None if c is None else c - ob.r_c)
+    clear = min_clearance_per_obstacle(p, ms.obstacles)
+    surf = [None if c is None else c - ob.r_c for c, ob in zip(clear, ms.obstacles)]
     known = [s for s in surf if s is not None]
     p_t = np.array([ms.target.at(float(ti)).p for ti in tm]) if len(tm) else np.zeros((0, 3))
     z1 = np.linalg.norm(pm - p_t, axis=1) if len(tm) else np.zeros(0)

@@ -430,19 +430,32 @@ def validate(doc: _Doc) -> dict[str, Any]:
 # --- building the mission ------------------------------------------------------
 
 
-def load_mission(path: str | Path) -> Mission:
-    """Read, merge, validate and build a mission; raises ConfigError on any problem."""
-    shown = str(path)
-    doc = _load_merged(Path(path), shown)
-    c = validate(doc)
+# sections whose keys are one dataclass's fields, one to one (absent keys: its defaults)
+_PLAIN_SECTIONS: dict[str, type] = {
+    "apf": APFGains,
+    "position": PositionGains,
+    "ftc": FTCGains,
+    "noise": NoiseModel,
+    "sensors": Sensors,
+}
 
-    def err(key: str, reason: str) -> ConfigError:
-        return ConfigError(f"{doc.where(key)}: {key}: {reason}")
+# [vehicle] key → default, for the VehicleParams fields it names one to one
+_VEHICLE_DEFAULTS: dict[str, Any] = {
+    "m": 0.55,
+    "c": 1.1905e-2,
+    "g": 9.81,
+    "K": (0.01, 0.01, 0.01),
+    "f_max": math.inf,
+    "motor_tau": 0.0,
+    "f_full": math.nan,
+    "thrust_curve_k": 0.0,
+}
 
-    ms = c.get("mission", {})
-    if "duration_s" not in ms:
-        raise err("mission.duration_s", "missing")
-    v = c.get("vehicle", {})
+Err = Callable[[str, str], ConfigError]
+
+
+def _vehicle(v: dict[str, Any], err: Err) -> VehicleParams:
+    """[vehicle] → VehicleParams; the rotor table must give an invertible effectiveness matrix."""
     J = v.get("J", (1.9e-3, 1.9e-3, 2.4e-3))
     l_arm = v.get("l", 0.11)
     if "rotors" in v and len(v["rotors"]) != 4:
@@ -450,63 +463,56 @@ def load_mission(path: str | Path) -> Mission:
     rotors = (
         tuple(Rotor(r["x_frd"], r["y_frd"], r["spin"]) for r in v["rotors"]) if "rotors" in v else px4_quad_x(l_arm)
     )
-    vp = VehicleParams(
-        m=v.get("m", 0.55),
-        l=l_arm,
-        c=v.get("c", 1.1905e-2),
-        Jx=J[0],
-        Jy=J[1],
-        Jz=J[2],
-        g=v.get("g", 9.81),
-        K=v.get("K", (0.01, 0.01, 0.01)),
-        f_max=v.get("f_max", math.inf),
-        motor_tau=v.get("motor_tau", 0.0),
-        f_full=v.get("f_full", math.nan),
-        thrust_curve_k=v.get("thrust_curve_k", 0.0),
-        rotors=rotors,
-    )
+    simple = {k: v.get(k, d) for k, d in _VEHICLE_DEFAULTS.items()}
+    vp = VehicleParams(l=l_arm, Jx=J[0], Jy=J[1], Jz=J[2], rotors=rotors, **simple)
     try:
         invert4(effectiveness_matrix(vp))
     except ValueError:
         raise err("vehicle.rotors", "rotor geometry gives a singular effectiveness matrix") from None
+    return vp
 
-    obstacles = []
-    for i, o in enumerate(c.get("obstacles", [])):
-        if not o["r_c"] < o["r_p"]:
-            raise err(
-                f"obstacles[{i}].r_c",
-                f"collision radius r_c ({o['r_c']:g}) must be less than safety radius r_p ({o['r_p']:g})",
-            )
-        obstacles.append(Obstacle(o["x"], o["y"], o["height"], o["r_p"], o["r_c"]))
 
-    faults = []
-    for i, f in enumerate(c.get("faults", [])):
-        if not f["end_s"] > f["start_s"]:
-            raise err(f"faults[{i}].end_s", f"must be after start_s ({f['start_s']:g}), got {f['end_s']:g}")
-        faults.append(FaultWindow(f["start_s"], f["end_s"], f["rho"]))
-
-    dists = []
-    for i, d in enumerate(c.get("disturbances", [])):
-        n = 4 if d["kind"] == "paper" else 3
-        if len(d["amplitude"]) != n:
-            raise err(f"disturbances[{i}].amplitude", f"kind {d['kind']!r} needs {n} values, got {len(d['amplitude'])}")
-        if d.get("bias") and len(d["bias"]) != n:
-            raise err(f"disturbances[{i}].bias", f"kind {d['kind']!r} needs {n} values, got {len(d['bias'])}")
-        if not d["end_s"] > d["start_s"]:
-            raise err(f"disturbances[{i}].end_s", f"must be after start_s ({d['start_s']:g})")
-        dists.append(
-            DisturbanceWindow(
-                d["kind"],
-                d["start_s"],
-                d["end_s"],
-                d["amplitude"],
-                d.get("omega_rad_s", 1.0),
-                d.get("phase_rad", 0.0),
-                d.get("bias", ()),
-            )
+def _obstacle(i: int, o: dict[str, Any], err: Err) -> Obstacle:
+    if not o["r_c"] < o["r_p"]:
+        raise err(
+            f"obstacles[{i}].r_c",
+            f"collision radius r_c ({o['r_c']:g}) must be less than safety radius r_p ({o['r_p']:g})",
         )
+    return Obstacle(o["x"], o["y"], o["height"], o["r_p"], o["r_c"])
 
-    t = c.get("target", {})
+
+def _fault(i: int, f: dict[str, Any], err: Err) -> FaultWindow:
+    if not f["end_s"] > f["start_s"]:
+        raise err(f"faults[{i}].end_s", f"must be after start_s ({f['start_s']:g}), got {f['end_s']:g}")
+    return FaultWindow(f["start_s"], f["end_s"], f["rho"])
+
+
+def _disturbance(i: int, d: dict[str, Any], err: Err) -> DisturbanceWindow:
+    n = 4 if d["kind"] == "paper" else 3
+    if len(d["amplitude"]) != n:
+        raise err(f"disturbances[{i}].amplitude", f"kind {d['kind']!r} needs {n} values, got {len(d['amplitude'])}")
+    if d.get("bias") and len(d["bias"]) != n:
+        raise err(f"disturbances[{i}].bias", f"kind {d['kind']!r} needs {n} values, got {len(d['bias'])}")
+    if not d["end_s"] > d["start_s"]:
+        raise err(f"disturbances[{i}].end_s", f"must be after start_s ({d['start_s']:g})")
+    return DisturbanceWindow(
+        d["kind"],
+        d["start_s"],
+        d["end_s"],
+        d["amplitude"],
+        d.get("omega_rad_s", 1.0),
+        d.get("phase_rad", 0.0),
+        d.get("bias", ()),
+    )
+
+
+def _rows(c: dict[str, Any], name: str, build: Callable[[int, dict[str, Any], Err], Any], err: Err) -> tuple[Any, ...]:
+    """One object per row of [[name]], each checked by `build` in file order."""
+    return tuple(build(i, row, err) for i, row in enumerate(c.get(name, [])))
+
+
+def _target(t: dict[str, Any], err: Err) -> TargetPath:
+    """[target]: segments' until_s must increase, and none may follow an endless one."""
     segs = []
     last = 0.0
     for i, s in enumerate(t.get("segments", [])):
@@ -519,13 +525,11 @@ def load_mission(path: str | Path) -> Mission:
             raise err(f"target.segments[{i}]", "follows a segment without until_s (which lasts forever)")
         segs.append(Segment(until, s["velocity"]))
         last = until
-    target = TargetPath(
-        t.get("start", (0.0, 0.0)), t.get("height", 9.0), tuple(segs) or (Segment(math.inf, (0.0, 0.0)),)
-    )
+    return TargetPath(t.get("start", (0.0, 0.0)), t.get("height", 9.0), tuple(segs) or (Segment(math.inf, (0.0, 0.0)),))
 
-    a = c.get("apf", {})
-    apf = APFGains(**a)
-    ref = c.get("reference", {})
+
+def _limits(ref: dict[str, Any], vp: VehicleParams, err: Err) -> FeasibleForce:
+    """[reference]'s force limits; with saturating motors, they must lift the vehicle."""
     limits = FeasibleForce(**{k: ref[k] for k in ("lift_floor_frac", "tilt_max_deg", "thrust_frac") if k in ref})
     if math.isfinite(vp.f_max):
         if 4.0 * vp.f_max <= vp.m * vp.g:
@@ -536,24 +540,34 @@ def load_mission(path: str | Path) -> Mission:
             raise err(
                 "reference.thrust_frac", "thrust cap thrust_frac·4·f_max is below the lift floor lift_floor_frac·m·g"
             )
-    pos = PositionGains(**c.get("position", {}))
-    ftc = FTCGains(**c.get("ftc", {}))
+    return limits
+
+
+def _rates(c: dict[str, Any], err: Err) -> tuple[float, float, float]:
+    """(physics, FTC, APF) rates in Hz: each loop no faster than the one below it."""
     rates = c.get("rates", {})
     ftc_hz = rates.get("ftc_hz", 250.0)
     apf_hz = rates.get("apf_hz", 50.0)
     if apf_hz > ftc_hz:
         raise err("rates.apf_hz", f"must not exceed rates.ftc_hz ({ftc_hz:g}), got {apf_hz:g}")
-    phys = ms.get("physics_rate_hz", 1000.0)
+    phys = c.get("mission", {}).get("physics_rate_hz", 1000.0)
     if phys < ftc_hz:
         raise err("mission.physics_rate_hz", f"must be at least rates.ftc_hz ({ftc_hz:g}), got {phys:g}")
+    return phys, ftc_hz, apf_hz
+
+
+def _controller(
+    c: dict[str, Any], plain: dict[str, Any], limits: FeasibleForce, ftc_hz: float, apf_hz: float
+) -> ControllerConfig:
+    """The controller from the gain sections, the force limits and the loop rates."""
     h = c.get("heading", {})
     est = c.get("estimator", {})
-    ctrl = ControllerConfig(
-        apf=apf,
-        position=pos,
-        ftc=ftc,
+    return ControllerConfig(
+        apf=plain["apf"],
+        position=plain["position"],
+        ftc=plain["ftc"],
         limits=limits,
-        leash_m=ref.get("leash_m", 2.0),
+        leash_m=c.get("reference", {}).get("leash_m", 2.0),
         ftc_rate_hz=ftc_hz,
         apf_rate_hz=apf_hz,
         heading=h.get("mode", "fixed"),
@@ -561,15 +575,20 @@ def load_mission(path: str | Path) -> Mission:
         rho_source=est.get("rho_source", DEFAULT_RHO_SOURCE),
         wrench=WrenchGains(**{k: v for k, v in est.items() if k != "rho_source"}),
     )
-    cr = c.get("criteria", {})
-    n_obs = len(obstacles)
+
+
+def _height_limits(cr: dict[str, Any], n_obs: int, err: Err) -> tuple[HeightLimit, ...]:
     hl = []
     for i, r in enumerate(cr.get("height_limits", [])):
         if r["obstacle"] > n_obs:
             raise err(f"criteria.height_limits[{i}].obstacle", f"no obstacle {r['obstacle']} (mission has {n_obs})")
         hl.append(HeightLimit(r["obstacle"], r["max_m"]))
-    n_win = len(faults)
-    wl = []
+    return tuple(hl)
+
+
+def _window_limits(cr: dict[str, Any], n_win: int, err: Err) -> tuple[WindowLimit, ...]:
+    """One row per existing fault window, each bounding z3, z4 or both."""
+    wl: list[WindowLimit] = []
     for i, r in enumerate(cr.get("fault_window_limits", [])):
         key = f"criteria.fault_window_limits[{i}]"
         if r["window"] > n_win:
@@ -579,25 +598,40 @@ def load_mission(path: str | Path) -> Mission:
         if any(w.window == r["window"] for w in wl):
             raise err(f"{key}.window", f"fault window {r['window']} already has a row")
         wl.append(WindowLimit(r["window"], r.get("max_z3_m"), r.get("max_z4")))
+    return tuple(wl)
+
+
+def _criteria(cr: dict[str, Any], n_obs: int, n_win: int, err: Err) -> Criteria:
+    """[criteria] → Criteria: its keys are the dataclass's fields, the two row lists built here."""
+    hl = _height_limits(cr, n_obs, err)
+    wl = _window_limits(cr, n_win, err)
     for key in ("first_trap_time_s", "peak_height_m"):
         if key in cr and cr[key][0] > cr[key][1]:
             raise err(f"criteria.{key}", f"range must be [low, high], got {list(cr[key])}")
-    criteria = Criteria(
-        no_collision=cr.get("no_collision", True),
-        min_clearance_m=cr.get("min_clearance_m"),
-        first_trap_time_s=cr.get("first_trap_time_s"),
-        peak_height_m=cr.get("peak_height_m"),
-        final_tracking_error_m=cr.get("final_tracking_error_m"),
-        height_limits=tuple(hl),
-        fault_window_max_z3_m=cr.get("fault_window_max_z3_m"),
-        fault_window_max_z4=cr.get("fault_window_max_z4"),
-        fault_window_limits=tuple(wl),
-        no_crash=cr.get("no_crash", False),
-        min_surface_clearance_m=cr.get("min_surface_clearance_m"),
-        trap_escaped=cr.get("trap_escaped", False),
-        fault_estimate_tol=cr.get("fault_estimate_tol"),
-        fault_estimate_within_s=cr.get("fault_estimate_within_s", 2.0),
-    )
+    simple = {k: v for k, v in cr.items() if k not in ("height_limits", "fault_window_limits")}
+    return Criteria(height_limits=hl, fault_window_limits=wl, **simple)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read, merge, validate and build a mission; raises ConfigError on any problem."""
+    shown = str(path)
+    doc = _load_merged(Path(path), shown)
+    c = validate(doc)
+
+    def err(key: str, reason: str) -> ConfigError:
+        return ConfigError(f"{doc.where(key)}: {key}: {reason}")
+
+    ms = c.get("mission", {})
+    if "duration_s" not in ms:
+        raise err("mission.duration_s", "missing")
+    vp = _vehicle(c.get("vehicle", {}), err)
+    obstacles = _rows(c, "obstacles", _obstacle, err)
+    faults = _rows(c, "faults", _fault, err)
+    dists = _rows(c, "disturbances", _disturbance, err)
+    target = _target(c.get("target", {}), err)
+    plain = {sec: cls(**c.get(sec, {})) for sec, cls in _PLAIN_SECTIONS.items()}
+    limits = _limits(c.get("reference", {}), vp, err)
+    phys, ftc_hz, apf_hz = _rates(c, err)
     return Mission(
         name=ms.get("name", Path(path).stem),
         source=shown,
@@ -605,13 +639,13 @@ def load_mission(path: str | Path) -> Mission:
         physics_rate_hz=phys,
         seed=ms.get("seed", 0),
         vehicle=vp,
-        controller=ctrl,
-        obstacles=tuple(obstacles),
+        controller=_controller(c, plain, limits, ftc_hz, apf_hz),
+        obstacles=obstacles,
         target=target,
-        faults=FaultSchedule(tuple(faults)),
-        disturbances=DisturbanceSchedule(tuple(dists)),
-        noise=NoiseModel(**c.get("noise", {})),
-        criteria=criteria,
+        faults=FaultSchedule(faults),
+        disturbances=DisturbanceSchedule(dists),
+        noise=plain["noise"],
+        criteria=_criteria(c.get("criteria", {}), len(obstacles), len(faults), err),
         start=c.get("start", {}).get("position", (0.0, 0.0, 0.0)),
-        sensors=Sensors(**c.get("sensors", {})),
+        sensors=plain["sensors"],
     )

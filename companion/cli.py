@@ -492,14 +492,37 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `companion` command line: one helper per subcommand, in the order `--help` lists them."""
+    from companion.campaign.cli import add_parser as add_campaign_parser
+
     p = _Parser(
         prog="companion",
         description="Fault-tolerant obstacle-avoidance companion: improved APF + adaptive backstepping FTC "
         "(Zhao, Hao, Wu 2023). Exit codes: 0 passed, 1 mission failed, 2 usage/config error.",
     )
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND", parser_class=_Parser)
+    _add_mission_parser(sub)
+    _add_run_parser(sub)
+    _add_replay_parser(sub)
+    _add_report_parser(sub)
+    add_campaign_parser(sub)
+    return p
+
+
+def _add_mission_parser(sub: Any) -> None:
+    """`companion mission` and its actions run, compare and validate."""
     mp = sub.add_parser("mission", help="run scripted missions", description="Run scripted missions in-process.")
     msub = mp.add_subparsers(dest="mcmd", required=True, metavar="ACTION", parser_class=_Parser)
+    run = _add_mission_run_parser(msub)
+    _add_mission_run_autopilot_options(run)
+    run.set_defaults(func=cmd_mission_run)
+    _add_mission_compare_parser(msub)
+    _add_mission_validate_parser(msub)
+
+
+def _add_mission_run_parser(msub: Any) -> argparse.ArgumentParser:
+    """`mission run`: the in-process and MAVLink options (the autopilot ones follow)."""
+    from companion.campaign.cli import ROWSPEC_HELP
 
     run = msub.add_parser(
         "run",
@@ -531,10 +554,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--speed", type=float, metavar="FACTOR",
                      help="real-time mode: the simulator runs at FACTOR × wall clock instead of lockstep and "
                      "counts missed control deadlines")  # fmt: skip
-    from companion.campaign.cli import ROWSPEC_HELP
-    from companion.campaign.cli import add_parser as add_campaign_parser
-
     run.add_argument("--from-campaign", metavar="ROWS:RUN", help=ROWSPEC_HELP)
+    return run
+
+
+def _add_mission_run_autopilot_options(run: argparse.ArgumentParser) -> None:
+    """`mission run --autopilot …`: the options of flights with a real autopilot."""
     run.add_argument("--autopilot", choices=("px4", "px4-sih", "ardupilot-sitl", "ardupilot"),
                      help="fly the mission with a real autopilot: px4 starts sim-bridge and PX4 SITL (none_iris), "
                      "takes off, flies the APF reference in OFFBOARD on the vehicle's clock, lands, and scores "
@@ -566,8 +591,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--instance", type=int, default=0,
                      help="PX4 instance 0..9 (simulator TCP 4560+N, offboard UDP 14540+N); ArduCopter instance "
                      "0..9 (MAVLink UDP 14550+10N, JSON 9002+10N)")  # fmt: skip
-    run.set_defaults(func=cmd_mission_run)
 
+
+def _add_mission_compare_parser(msub: Any) -> None:
+    """`mission compare`: the variants (or ρ̂ sources) side by side."""
     cmp_ = msub.add_parser(
         "compare",
         help="fly the four variants and print them side by side",
@@ -587,6 +614,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="only the verdicts: a line per variant, the criteria it failed and their values")
     cmp_.set_defaults(func=cmd_mission_compare)
 
+
+
+def _add_mission_validate_parser(msub: Any) -> None:
+    """`mission validate`: load and check a mission file only."""
     val = msub.add_parser(
         "validate",
         help="check a mission file and exit",
@@ -595,6 +626,10 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("mission", metavar="MISSION.toml")
     val.set_defaults(func=cmd_mission_validate)
 
+
+
+def _add_run_parser(sub: Any) -> None:
+    """`companion run`: a live simulator or vehicle over MAVLink."""
     rn = sub.add_parser(
         "run",
         help="fly against a live simulator or vehicle over MAVLink",
@@ -629,6 +664,10 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--quiet", action="store_true")
     rn.set_defaults(func=cmd_run)
 
+
+
+def _add_replay_parser(sub: Any) -> None:
+    """`companion replay`: a recorded log through the estimator and planner."""
     rp = sub.add_parser(
         "replay",
         help="replay a MAVLink log (.tlog) or PX4 ULog (.ulg) through the estimator and planner",
@@ -654,6 +693,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
     rp.set_defaults(func=cmd_replay)
 
+
+
+def _add_report_parser(sub: Any) -> None:
+    """`companion report`: one HTML page for a run directory or a log."""
     rep = sub.add_parser(
         "report",
         help="one self-contained HTML page for a run directory or a log",
@@ -666,8 +709,6 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("-o", "--out", metavar="HTML", help="output page (default: DIR/report.html or LOG.html)")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.set_defaults(func=cmd_report)
-    add_campaign_parser(sub)
-    return p
 
 
 def _udp_url(text: str) -> tuple[str, int]:

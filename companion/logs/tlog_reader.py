@@ -16,6 +16,7 @@ import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import fastcrc
 import numpy as np
@@ -349,55 +350,91 @@ def read_tlog_all(path: str | Path,
     return out
 
 
-def _read_part(log: TlogFile, path: str | Path, progress: Callable[[float], None] | None) -> FlightLog:
-    """One log of a file → FlightLog."""
-    veh = detect_vehicle(log)
-    counts = log.counts()
-    sysid = veh.system
-    # state: the simulator API's batches (closed by HIL_STATE_QUATERNION), else autopilot telemetry
+_WANTED_IDS = _STATE_IDS | _MOTOR_IDS | _EVENT_IDS | _IMU_IDS
+_MOTOR_KINDS = ("HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS")
+
+
+@dataclass
+class _PartScan:
+    """What one pass over a log's messages collects, each sample tagged with its boot."""
+
+    imu_kind: str | None  # the one IMU message kept (the first of _IMU the log has)
+    rows: dict[tuple[int, int], Any] = field(default_factory=dict)  # (boot, vehicle µs) → state fields
+    motors: dict[str, list] = field(default_factory=dict)  # kind → [(boot, vehicle µs, 4 values)]
+    events: list[tuple[int, int, str]] = field(default_factory=list)  # (boot, vehicle µs, text)
+    imu: list = field(default_factory=list)
+    boots: list[list[int]] = field(default_factory=list)  # [first tlog µs, first vehicle µs, last vehicle µs] each
+    any_hb: bool = False
+    prev_mode: str | None = None
+    prev_armed: bool | None = None
+
+    def heartbeat(self, msg, at_us: int) -> None:
+        """The vehicle's heartbeat: arming and mode changes become events."""
+        armed = bool(msg.base_mode & 128)
+        mode = _mode_text(msg)
+        if armed != self.prev_armed:
+            self.events.append((len(self.boots) - 1, at_us, "armed" if armed else "disarmed"))
+            self.prev_armed = armed
+        if mode != self.prev_mode:
+            self.events.append((len(self.boots) - 1, at_us, f"mode {mode}"))
+            self.prev_mode = mode
+
+    def clock(self, ts: int, us: int) -> bool:
+        """Advance the current boot to vehicle time `us`; True when the vehicle's clock restarted."""
+        boots = self.boots
+        if not boots or us < boots[-1][2] - _REBOOT_BACK_US:
+            boots.append([ts, us, us])
+            self.prev_armed = self.prev_mode = None
+            return True
+        if us > boots[-1][2]:
+            boots[-1][2] = us
+        return False
+
+
+def _adapter_factory(counts: dict[str, int]) -> Callable[[], StateAdapter]:
+    """State from the simulator API's batches (closed by HIL_STATE_QUATERNION), else from
+    autopilot telemetry (local position where the log has as much of it as of global)."""
     if counts.get("HIL_STATE_QUATERNION", 0) > 0:
-        new_adapter: Callable[[], StateAdapter] = lambda: StateAdapter(drop_stale=False)  # noqa: E731
-    else:
-        local = counts.get("LOCAL_POSITION_NED", 0) >= 0.5 * counts.get("GLOBAL_POSITION_INT", 0)
-        where = "local" if local or not counts.get("GLOBAL_POSITION_INT") else "global"
-        new_adapter = lambda: TelemetryAdapter(where, drop_stale=False)  # noqa: E731
+        return lambda: StateAdapter(drop_stale=False)
+    local = counts.get("LOCAL_POSITION_NED", 0) >= 0.5 * counts.get("GLOBAL_POSITION_INT", 0)
+    where = "local" if local or not counts.get("GLOBAL_POSITION_INT") else "global"
+    return lambda: TelemetryAdapter(where, drop_stale=False)
+
+
+def _motor_values(kind: str, msg) -> list:
+    """The first four outputs of a motor message, as logged."""
+    if kind == "HIL_ACTUATOR_CONTROLS":
+        return list(msg.controls[:4])
+    if kind == "SERVO_OUTPUT_RAW":
+        return [msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw]
+    return list(msg.actuator[:4])
+
+
+def _scan_part(log: TlogFile, veh: VehicleInfo, counts: dict[str, int],
+               progress: Callable[[float], None] | None) -> _PartScan:  # fmt: skip
+    """One pass over the messages replay needs, from the vehicle only; boots split where its clock restarts."""
+    new_adapter = _adapter_factory(counts)
     adapter = new_adapter()
-    rows: dict[tuple[int, int], tuple] = {}
+    sc = _PartScan(next((k for k in _IMU if counts.get(k)), None))
+    sysid = veh.system
+    boots = sc.boots
     offset_us = None  # vehicle clock − tlog clock, from the latest vehicle-timed message
-    motors: dict[str, list] = {}
-    events: list[tuple[int, int, str]] = []  # (boot, vehicle µs, text)
-    prev_mode = prev_armed = None
-    wanted = _STATE_IDS | _MOTOR_IDS | _EVENT_IDS | _IMU_IDS
-    imu_kind = next((k for k in _IMU if counts.get(k)), None)
-    imu: list = []
     n_rec = len(log.scan.records)
-    # boots: [first tlog µs, first vehicle µs, last vehicle µs] each
-    boots: list[list[int]] = []
-    any_hb = False
-    for k, (ts, msg) in enumerate(log.messages(wanted)):
+    for k, (ts, msg) in enumerate(log.messages(_WANTED_IDS)):
         if progress is not None and k % 20000 == 0:
             progress(min(1.0, k / n_rec))
         kind = msg.get_type()
         src = msg.get_srcSystem()
         if kind == "HEARTBEAT":
-            if (src, msg.get_srcComponent()) != (veh.system, veh.component):
-                continue
-            any_hb = True
-            if offset_us is None:
-                continue
-            armed = bool(msg.base_mode & 128)
-            mode = _mode_text(msg)
-            if armed != prev_armed:
-                events.append((len(boots) - 1, ts + offset_us, "armed" if armed else "disarmed"))
-                prev_armed = armed
-            if mode != prev_mode:
-                events.append((len(boots) - 1, ts + offset_us, f"mode {mode}"))
-                prev_mode = mode
+            if (src, msg.get_srcComponent()) == (veh.system, veh.component):
+                sc.any_hb = True
+                if offset_us is not None:
+                    sc.heartbeat(msg, ts + offset_us)
             continue
         if kind == "STATUSTEXT":
             if offset_us is not None and src == sysid:
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-                events.append((len(boots) - 1, ts + offset_us, text))
+                sc.events.append((len(boots) - 1, ts + offset_us, text))
             continue
         if sysid is not None and src != sysid:
             continue
@@ -406,34 +443,27 @@ def _read_part(log: TlogFile, path: str | Path, progress: Callable[[float], None
             continue
         if kind == "SERVO_OUTPUT_RAW" and boots:  # a uint32 µs stamp: it wraps every 71.6 min, no reboot
             us += round((boots[-1][2] - us) / _WRAP32) * _WRAP32 if boots[-1][2] - us > _WRAP32 // 2 else 0
-        if not boots or us < boots[-1][2] - _REBOOT_BACK_US:
-            boots.append([ts, us, us])  # the vehicle's clock restarted: a new boot
-            prev_armed = prev_mode = None
+        if sc.clock(ts, us):
             adapter = new_adapter()  # no state carried across a reboot
-        elif us > boots[-1][2]:
-            boots[-1][2] = us
         b = len(boots) - 1
         offset_us = us - ts
         if kind in _IMU:
-            if kind == imu_kind:
-                imu.append((b, us, *_imu_sample(msg, _IMU[kind])))
-            continue
-        if kind in ("HIL_ACTUATOR_CONTROLS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS"):
-            if kind == "HIL_ACTUATOR_CONTROLS":
-                vals = list(msg.controls[:4])
-            elif kind == "SERVO_OUTPUT_RAW":
-                vals = [msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw]
-            else:
-                vals = list(msg.actuator[:4])
-            motors.setdefault(kind, []).append((b, us, vals))
-            continue
-        fields = adapter.feed(msg)
-        if fields is not None:
-            rows[(b, fields.time_usec)] = fields  # one state per vehicle time (telemetry repeats it)
-    flight = FlightLog(str(path), "tlog", veh, None, None, counts=counts, damaged=log.scan.damaged,
-                       bad_crc=dict(log.scan.bad_crc), partial_tail=log.scan.partial_tail)  # fmt: skip
-    # each boot on the log's receive clock: its start where its first record came (never
-    # before the previous boot's end), then its own clock; t = 0 at the first state sample
+            if kind == sc.imu_kind:
+                sc.imu.append((b, us, *_imu_sample(msg, _IMU[kind])))
+        elif kind in _MOTOR_KINDS:
+            sc.motors.setdefault(kind, []).append((b, us, _motor_values(kind, msg)))
+        else:
+            fields = adapter.feed(msg)
+            if fields is not None:
+                sc.rows[(b, fields.time_usec)] = fields  # one state per vehicle time (telemetry repeats it)
+    return sc
+
+
+def _timebase(boots: list[list[int]], rows: dict[tuple[int, int], Any],
+              simulator: bool) -> tuple[Callable[[int, float], float], float]:  # fmt: skip
+    """(boot, vehicle µs) → s, and the shift applied. Each boot is placed on the log's receive
+    clock: its start where its first record came (never before the previous boot's end), then
+    its own clock; t = 0 at the log's first vehicle-timed record, a simulator session's at its first state."""
     starts: list[float] = []
     for b, (ts_first, _, _) in enumerate(boots):
         s0 = (ts_first - boots[0][0]) * 1e-6
@@ -445,49 +475,58 @@ def _read_part(log: TlogFile, path: str | Path, progress: Callable[[float], None
     def place(b: int, us: int) -> float:
         return starts[b] + (us - boots[b][1]) * 1e-6
 
-    shift = 0.0  # t = 0 at the log's first vehicle-timed record; a simulator session's at its first state
-    if rows and counts.get("HIL_STATE_QUATERNION", 0) > 0:
-        shift = place(*min(rows))
+    shift = place(*min(rows)) if rows and simulator else 0.0
 
     def tt(b: int, us: float) -> float:
         return place(b, int(us)) - shift
 
-    if rows:
-        keys = sorted(rows)  # by boot, then vehicle time: monotonic on the placed axis
-        states = [decode_state(rows[k]) for k in keys]
-        flight.state = StateSeries(
-            np.array([tt(b, u) for b, u in keys]),
-            np.array([s.p for s in states]), np.array([s.v for s in states]),
-            np.array([s.q for s in states]), np.array([s.omega for s in states]),
-        )  # fmt: skip
-        flight.duration_s = float(flight.state.t[-1] - flight.state.t[0])
-        flight.t0_unix = (boots[0][0] + shift * 1e6) * 1e-6
-        per_boot = collections.Counter(b for b, _ in keys)
-    else:
-        per_boot = collections.Counter()
+    return tt, shift
+
+
+def _add_state(flight: FlightLog, sc: _PartScan, tt: Callable[[int, float], float],
+               shift: float) -> collections.Counter:  # fmt: skip
+    """The state series (by boot, then vehicle time: monotonic on the placed axis); the samples per boot."""
+    if not sc.rows:
         flight.warnings.append("no vehicle state (LOCAL_POSITION_NED/GLOBAL_POSITION_INT with ATTITUDE*) in the log")
-    flight.boots = [Boot(b + 1, tt(b, u0), tt(b, u1), u0 * 1e-6, u1 * 1e-6, per_boot.get(b, 0))
-                    for b, (_, u0, u1) in enumerate(boots)]  # fmt: skip
-    if motors:
-        kind = max(motors, key=lambda k: len(motors[k]))
-        ser = sorted(motors[kind], key=lambda x: (x[0], x[1]))
-        raw = np.array([v for _, _, v in ser], dtype=float)
-        t = np.array([tt(b, u) for b, u, _ in ser])
-        if kind == "SERVO_OUTPUT_RAW" or np.nanmax(raw) > 2.0:
-            u = np.clip((raw - 1000.0) / 1000.0, 0.0, 1.0)
-            source = f"{kind} (PWM, normalized as 1000-2000 µs)"
-        else:
-            u = np.clip(raw, 0.0, 1.0)
-            source = f"{kind} (normalized 0..1)"
-        flight.motors = MotorSeries(t, u, raw, source)
-    if imu:
-        imu.sort(key=lambda x: (x[0], x[1]))
-        units = "m/s², rad/s" if _IMU[imu_kind] else "mG, mrad/s"
-        flight.imu = ImuSeries(np.array([tt(x[0], x[1]) for x in imu]),
-                               np.array([x[2] for x in imu]), np.array([x[3] for x in imu]),
-                               f"{imu_kind} ({units}, body FRD as logged; kept in FLU, SI)")  # fmt: skip
-    flight.events = sorted((tt(b, u), text) for b, u, text in events)
-    flight.flights = flights_from_events(flight.events, flight.boots, any_hb)
+        return collections.Counter()
+    keys = sorted(sc.rows)
+    states = [decode_state(sc.rows[k]) for k in keys]
+    flight.state = StateSeries(
+        np.array([tt(b, u) for b, u in keys]),
+        np.array([s.p for s in states]), np.array([s.v for s in states]),
+        np.array([s.q for s in states]), np.array([s.omega for s in states]),
+    )  # fmt: skip
+    flight.duration_s = float(flight.state.t[-1] - flight.state.t[0])
+    flight.t0_unix = (sc.boots[0][0] + shift * 1e6) * 1e-6
+    return collections.Counter(b for b, _ in keys)
+
+
+def _motor_series(motors: dict[str, list], tt: Callable[[int, float], float]) -> MotorSeries:
+    """The motor message the log has most of; PWM normalized as 1000-2000 µs."""
+    kind = max(motors, key=lambda k: len(motors[k]))
+    ser = sorted(motors[kind], key=lambda x: (x[0], x[1]))
+    raw = np.array([v for _, _, v in ser], dtype=float)
+    t = np.array([tt(b, u) for b, u, _ in ser])
+    if kind == "SERVO_OUTPUT_RAW" or np.nanmax(raw) > 2.0:
+        u = np.clip((raw - 1000.0) / 1000.0, 0.0, 1.0)
+        source = f"{kind} (PWM, normalized as 1000-2000 µs)"
+    else:
+        u = np.clip(raw, 0.0, 1.0)
+        source = f"{kind} (normalized 0..1)"
+    return MotorSeries(t, u, raw, source)
+
+
+def _imu_series(imu: list, imu_kind: str | None, tt: Callable[[int, float], float]) -> ImuSeries:
+    """The kept IMU's samples in time order (SI where the message is, else its own units)."""
+    imu.sort(key=lambda x: (x[0], x[1]))
+    units = "m/s², rad/s" if _IMU[imu_kind] else "mG, mrad/s"
+    return ImuSeries(np.array([tt(x[0], x[1]) for x in imu]),
+                     np.array([x[2] for x in imu]), np.array([x[3] for x in imu]),
+                     f"{imu_kind} ({units}, body FRD as logged; kept in FLU, SI)")  # fmt: skip
+
+
+def _add_warnings(flight: FlightLog, log: TlogFile) -> None:
+    """Reboots, damage, CRC failures and a cut-off tail, each said once."""
     if len(flight.boots) > 1:
         flight.warnings.append(f"the vehicle's clock restarts {len(flight.boots) - 1} time(s) in this log "
                                f"(reboot): {len(flight.boots)} boots, each on its own time base")  # fmt: skip
@@ -499,4 +538,24 @@ def _read_part(log: TlogFile, path: str | Path, progress: Callable[[float], None
     if flight.partial_tail:
         flight.warnings.append(f"incomplete last record: {flight.partial_tail} bytes at byte "
                                f"{len(log.data) - flight.partial_tail}")  # fmt: skip
+
+
+def _read_part(log: TlogFile, path: str | Path, progress: Callable[[float], None] | None) -> FlightLog:
+    """One log of a file → FlightLog."""
+    veh = detect_vehicle(log)
+    counts = log.counts()
+    sc = _scan_part(log, veh, counts, progress)
+    flight = FlightLog(str(path), "tlog", veh, None, None, counts=counts, damaged=log.scan.damaged,
+                       bad_crc=dict(log.scan.bad_crc), partial_tail=log.scan.partial_tail)  # fmt: skip
+    tt, shift = _timebase(sc.boots, sc.rows, counts.get("HIL_STATE_QUATERNION", 0) > 0)
+    per_boot = _add_state(flight, sc, tt, shift)
+    flight.boots = [Boot(b + 1, tt(b, u0), tt(b, u1), u0 * 1e-6, u1 * 1e-6, per_boot.get(b, 0))
+                    for b, (_, u0, u1) in enumerate(sc.boots)]  # fmt: skip
+    if sc.motors:
+        flight.motors = _motor_series(sc.motors, tt)
+    if sc.imu:
+        flight.imu = _imu_series(sc.imu, sc.imu_kind, tt)
+    flight.events = sorted((tt(b, u), text) for b, u, text in sc.events)
+    flight.flights = flights_from_events(flight.events, flight.boots, sc.any_hb)
+    _add_warnings(flight, log)
     return flight

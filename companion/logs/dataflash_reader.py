@@ -15,6 +15,7 @@ import contextlib
 import io
 import math
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,22 +47,63 @@ def _read(path: Path):
             from None  # fmt: skip
 
 
-def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = None) -> FlightLog:
-    path = Path(path)
-    if not path.is_file() or path.stat().st_size == 0:
-        raise LogError(f"{path}: empty file (0 bytes), no DataFlash records")
-    df = _read(path)
-    counts: dict[str, int] = {}
-    ekf: list[tuple] = []
-    att: list[tuple] = []
-    imu: list[tuple] = []
-    rcou: list[tuple] = []
-    events: list[tuple[int, str]] = []
-    frame = None
-    warn: list[str] = []
-    params: dict[str, float] = {}
+@dataclass
+class _Records:
+    """The records replay needs, in file order, as (TimeUS, fields…) tuples."""
+
+    counts: dict[str, int] = field(default_factory=dict)  # every record kind, wanted or not
+    ekf: list[tuple] = field(default_factory=list)
+    att: list[tuple] = field(default_factory=list)
+    imu: list[tuple] = field(default_factory=list)
+    rcou: list[tuple] = field(default_factory=list)
+    events: list[tuple[int, str]] = field(default_factory=list)
+    params: dict[str, float] = field(default_factory=dict)
+    frame: int | None = None
+    ekf_name: str | None = None  # the first EKF's records only (XKF1 or NKF1, core 0)
+
+    def add(self, kind: str, us: int, m) -> None:
+        """One timed record of a wanted kind (PARM aside)."""
+        if kind in ("XKF1", "NKF1"):
+            if getattr(m, "C", 0) != 0:
+                return
+            if self.ekf_name is None:
+                self.ekf_name = kind
+            elif kind != self.ekf_name:
+                return
+            self.ekf.append((us, (m.PN, m.PE, m.PD), (m.VN, m.VE, m.VD)))
+        elif kind == "ATT":
+            self.att.append((us, m.Roll, m.Pitch, m.Yaw))
+        elif kind == "IMU":
+            if getattr(m, "I", 0) != 0:
+                return
+            self.imu.append((us, (m.AccX, m.AccY, m.AccZ), (m.GyrX, m.GyrY, m.GyrZ)))
+        elif kind == "RCOU":
+            self.rcou.append((us, [m.C1, m.C2, m.C3, m.C4]))
+        else:
+            self._add_event(kind, us, m)
+
+    def _add_event(self, kind: str, us: int, m) -> None:
+        if kind == "EV":
+            if m.Id == _EV_ARMED:
+                self.events.append((us, "armed"))
+            elif m.Id == _EV_DISARMED:
+                self.events.append((us, "disarmed"))
+        elif kind == "ARM":
+            self.events.append((us, "armed" if m.ArmState else "disarmed"))
+        elif kind == "MODE":
+            from pymavlink import mavutil
+
+            num = getattr(m, "ModeNum", getattr(m, "Mode", None))
+            self.events.append((us, f"mode {mavutil.mode_mapping_acm.get(num, num)}"))
+        elif kind == "MSG":
+            self.events.append((us, str(m.Message)))
+
+
+def _collect(df, progress: Callable[[float], None] | None) -> _Records:
+    """Every record of the log up to its end or its first undecodable one (a damaged tail)."""
+    r = _Records()
+    counts = r.counts
     n_read = 0
-    ekf_name = None
     while True:
         try:
             m = df.recv_msg()
@@ -78,81 +120,73 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
             continue
         us = getattr(m, "TimeUS", None)
         if kind == "PARM":
-            params[str(m.Name)] = float(m.Value)
+            r.params[str(m.Name)] = float(m.Value)
             if m.Name == "FRAME_CLASS":
-                frame = int(m.Value)
+                r.frame = int(m.Value)
             continue
-        if us is None:
-            continue
-        if kind in ("XKF1", "NKF1"):
-            if getattr(m, "C", 0) != 0:
-                continue
-            if ekf_name is None:
-                ekf_name = kind
-            elif kind != ekf_name:
-                continue
-            ekf.append((us, (m.PN, m.PE, m.PD), (m.VN, m.VE, m.VD)))
-        elif kind == "ATT":
-            att.append((us, m.Roll, m.Pitch, m.Yaw))
-        elif kind == "IMU":
-            if getattr(m, "I", 0) != 0:
-                continue
-            imu.append((us, (m.AccX, m.AccY, m.AccZ), (m.GyrX, m.GyrY, m.GyrZ)))
-        elif kind == "RCOU":
-            rcou.append((us, [m.C1, m.C2, m.C3, m.C4]))
-        elif kind == "EV":
-            if m.Id == _EV_ARMED:
-                events.append((us, "armed"))
-            elif m.Id == _EV_DISARMED:
-                events.append((us, "disarmed"))
-        elif kind == "ARM":
-            events.append((us, "armed" if m.ArmState else "disarmed"))
-        elif kind == "MODE":
-            from pymavlink import mavutil
+        if us is not None:
+            r.add(kind, us, m)
+    return r
 
-            num = getattr(m, "ModeNum", getattr(m, "Mode", None))
-            events.append((us, f"mode {mavutil.mode_mapping_acm.get(num, num)}"))
-        elif kind == "MSG":
-            events.append((us, str(m.Message)))
-    if rcou and not any(text in ("armed", "disarmed") for _, text in events):
-        # ArduCopter logs from arming by default (LOG_DISARMED 0), so the arming itself may be missing:
-        # armed where any motor output is above the disarmed PWM
-        on = [max(v) > 1050 for _, v in rcou]
-        prev = False
-        for (us, _), a in zip(rcou, on):
-            if a != prev:
-                events.append((us, "armed" if a else "disarmed"))
-                prev = a
-        if any(on):
-            warn.append("no arming recorded in the log: armed spans taken from RCOU (any output above 1050 µs)")
-    if not counts:
+
+def _arming_from_rcou(r: _Records, warn: list[str]) -> None:
+    """ArduCopter logs from arming by default (LOG_DISARMED 0), so the arming itself may be missing:
+    armed where any motor output is above the disarmed PWM."""
+    if not r.rcou or any(text in ("armed", "disarmed") for _, text in r.events):
+        return
+    on = [max(v) > 1050 for _, v in r.rcou]
+    prev = False
+    for (us, _), a in zip(r.rcou, on):
+        if a != prev:
+            r.events.append((us, "armed" if a else "disarmed"))
+            prev = a
+    if any(on):
+        warn.append("no arming recorded in the log: armed spans taken from RCOU (any output above 1050 µs)")
+
+
+def _state(r: _Records, ts: Callable[[object], np.ndarray]) -> StateSeries:
+    """EKF position and velocity, with the latest ATT and IMU rates held at each EKF sample (ENU/FLU)."""
+    ekf, att, imu = r.ekf, r.att, r.imu
+    te = np.array([e[0] for e in ekf], dtype=float)
+    ta = np.array([a[0] for a in att], dtype=float)
+    ia = np.clip(np.searchsorted(ta, te, side="right") - 1, 0, len(ta) - 1)
+    q = []
+    for k in ia:
+        _, roll, p, y = att[k]
+        q.append(frames.quat_ned_frd_to_enu_flu(frames.euler_to_quat(math.radians(roll), math.radians(p),
+                                                                     math.radians(y))))  # fmt: skip
+    if imu:
+        ti = np.array([x[0] for x in imu], dtype=float)
+        ii = np.clip(np.searchsorted(ti, te, side="right") - 1, 0, len(ti) - 1)
+        w = np.array([frames.frd_to_flu(imu[k][2]) for k in ii])
+    else:
+        w = np.zeros((len(te), 3))
+    return StateSeries(ts(te), np.array([frames.ned_to_enu(e[1]) for e in ekf]),
+                       np.array([frames.ned_to_enu(e[2]) for e in ekf]), np.array(q), w)  # fmt: skip
+
+
+def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = None) -> FlightLog:
+    """An ArduPilot .bin → FlightLog (one boot); LogError when it holds no records."""
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        raise LogError(f"{path}: empty file (0 bytes), no DataFlash records")
+    r = _collect(_read(path), progress)
+    ekf, att, imu, rcou, frame = r.ekf, r.att, r.imu, r.rcou, r.frame
+    warn: list[str] = []
+    _arming_from_rcou(r, warn)
+    if not r.counts:
         raise LogError(f"{path}: no DataFlash records (not an ArduPilot .bin log?)")
     veh = VehicleInfo(1, 1, 2 if frame in (None, 1) else None, 3, "quadrotor" if frame in (None, 1) else
                       f"FRAME_CLASS {frame}", "ArduPilot")  # fmt: skip
-    log = FlightLog(str(path), "dataflash", veh, None, None, counts=dict(sorted(counts.items())), warnings=warn,
-                    params=params)  # fmt: skip
+    log = FlightLog(str(path), "dataflash", veh, None, None, counts=dict(sorted(r.counts.items())), warnings=warn,
+                    params=r.params)  # fmt: skip
     t0 = min(x[0] for x in (ekf[:1] + att[:1] + rcou[:1] + imu[:1])) if (ekf or att or rcou or imu) else 0
 
     def ts(us):
         return (np.asarray(us, dtype=float) - t0) * 1e-6
 
     if ekf and att:
-        te = np.array([e[0] for e in ekf], dtype=float)
-        ta = np.array([a[0] for a in att], dtype=float)
-        ia = np.clip(np.searchsorted(ta, te, side="right") - 1, 0, len(ta) - 1)
-        q = []
-        for k in ia:
-            _, r, p, y = att[k]
-            q.append(frames.quat_ned_frd_to_enu_flu(frames.euler_to_quat(math.radians(r), math.radians(p),
-                                                                         math.radians(y))))  # fmt: skip
-        if imu:
-            ti = np.array([x[0] for x in imu], dtype=float)
-            ii = np.clip(np.searchsorted(ti, te, side="right") - 1, 0, len(ti) - 1)
-            w = np.array([frames.frd_to_flu(imu[k][2]) for k in ii])
-        else:
-            w = np.zeros((len(te), 3))
-        log.state = StateSeries(ts(te), np.array([frames.ned_to_enu(e[1]) for e in ekf]),
-                                np.array([frames.ned_to_enu(e[2]) for e in ekf]), np.array(q), w)  # fmt: skip
+        log.state = _state(r, ts)
         log.duration_s = float(log.state.t[-1] - log.state.t[0])
     else:
         log.warnings.append("no vehicle state (XKF1/NKF1 with ATT) in the log")
@@ -164,7 +198,7 @@ def read_dataflash(path: str | Path, progress: Callable[[float], None] | None = 
         log.imu = ImuSeries(ts([x[0] for x in imu]), np.array([frames.frd_to_flu(x[1]) for x in imu]),
                             np.array([frames.frd_to_flu(x[2]) for x in imu]), "IMU[0] (m/s², rad/s, body FRD as "
                             "logged; kept in FLU, SI)")  # fmt: skip
-    log.events = sorted((float((u - t0) * 1e-6), text) for u, text in events)
+    log.events = sorted((float((u - t0) * 1e-6), text) for u, text in r.events)
     ends = [s.t[[0, -1]] for s in (log.state, log.motors) if s is not None and len(s.t)]
     if ends:
         a, b = float(min(e[0] for e in ends)), float(max(e[1] for e in ends))

@@ -24,22 +24,10 @@ def _shade_faults(ax, r: RunResult) -> None:
         )
 
 
-def write_plots(r: RunResult, out_dir: str | Path) -> list[Path]:
-    """Write the figures into out_dir; returns their paths."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def _errors_figure(r: RunResult, tag: str):
+    """z1, z3, z4 over time (paper Figs. 3–5)."""
     L = r.log
     t, p = L["t"], L["p"]
-    tag = f"{r.mission.name} · {r.variant}"
-    paths = []
-
-    def save(fig, name: str) -> None:
-        path = out / name
-        fig.savefig(path, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        paths.append(path)
-
-    # z1, z3, z4 over time (paper Figs. 3–5)
     fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     z1 = p - L["p_target"]
     z3 = p - L["p_d"]
@@ -59,15 +47,33 @@ def write_plots(r: RunResult, out_dir: str | Path) -> list[Path]:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=5)
     axes[0].set_title(f"Tracking errors — {tag}")
-    save(fig, "errors.png")
+    return fig
 
-    # 3D path with obstacles (paper Fig. 9)
+
+def _path3d_figure(r: RunResult, tag: str):
+    """3D path with obstacles (paper Fig. 9), in true proportions."""
+    L = r.log
+    p = L["p"]
     fig = plt.figure(figsize=(11, 7))
     ax = fig.add_subplot(projection="3d")
     ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:blue", label="UAV")
     ax.plot(
         L["p_target"][:, 0], L["p_target"][:, 1], L["p_target"][:, 2], "--", color="tab:green", label="target (at h_d)"
     )
+    _draw_obstacles(ax, r)
+    for c in r.collisions:
+        ax.scatter(*c.position, color="red", s=40, marker="x")
+    _equal_axes(ax, [p, L["p_target"]], r)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(f"3D path — {tag}")
+    ax.legend(loc="upper left")
+    return fig
+
+
+def _draw_obstacles(ax, r: RunResult) -> None:
+    """Each obstacle: its r_c cylinder, and its r_p circle at its top."""
     th = np.linspace(0, 2 * np.pi, 40)
     zz = np.linspace(0, 1, 2)
     for k, ob in enumerate(r.mission.obstacles):
@@ -81,10 +87,11 @@ def write_plots(r: RunResult, out_dir: str | Path) -> list[Path]:
             color="tab:orange",
             label="r_p at top" if k == 0 else None,
         )
-    for c in r.collisions:
-        ax.scatter(*c.position, color="red", s=40, marker="x")
-    # true proportions: equal metres on every axis
-    pts = [p, L["p_target"]] + [
+
+
+def _equal_axes(ax, paths: list, r: RunResult) -> None:
+    """True proportions: equal metres on every axis, from the ground up, obstacles included."""
+    pts = paths + [
         np.array([[ob.x - ob.r_p, ob.y - ob.r_p, 0.0], [ob.x + ob.r_p, ob.y + ob.r_p, ob.z_o]])
         for ob in r.mission.obstacles
     ]
@@ -95,14 +102,12 @@ def write_plots(r: RunResult, out_dir: str | Path) -> list[Path]:
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
     ax.set_box_aspect(tuple(np.maximum(hi - lo, 1.0)))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.set_title(f"3D path — {tag}")
-    ax.legend(loc="upper left")
-    save(fig, "path3d.png")
 
-    # ρ̂ against ρ
+
+def _rho_figure(r: RunResult, tag: str):
+    """ρ̂ against the true ρ, per motor."""
+    L = r.log
+    t = L["t"]
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for i in range(4):
         (line,) = ax.plot(t, L["rho_hat"][:, i], label=f"ρ̂{i + 1}")
@@ -114,9 +119,13 @@ def write_plots(r: RunResult, out_dir: str | Path) -> list[Path]:
     ax.set_title(f"ρ̂ (solid) against true ρ (dashed) — {tag}")
     ax.grid(alpha=0.3)
     ax.legend(ncol=4, fontsize=8)
-    save(fig, "rho.png")
+    return fig
 
-    # motor thrusts
+
+def _thrusts_figure(r: RunResult, tag: str):
+    """The commanded motor thrusts, shaded where the allocation saturated."""
+    L = r.log
+    t = L["t"]
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for i in range(4):
         ax.plot(t, L["f_cmd"][:, i], label=f"f{i + 1} command", lw=0.8)
@@ -137,5 +146,28 @@ def write_plots(r: RunResult, out_dir: str | Path) -> list[Path]:
     ax.set_title(f"Motor thrusts — {tag}")
     ax.grid(alpha=0.3)
     ax.legend(ncol=5, fontsize=8)
-    save(fig, "thrusts.png")
+    return fig
+
+
+# file name → the figure, in the order they are written
+FIGURES = (
+    ("errors.png", _errors_figure),
+    ("path3d.png", _path3d_figure),
+    ("rho.png", _rho_figure),
+    ("thrusts.png", _thrusts_figure),
+)
+
+
+def write_plots(r: RunResult, out_dir: str | Path) -> list[Path]:
+    """Write the figures into out_dir; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = f"{r.mission.name} · {r.variant}"
+    paths = []
+    for name, figure in FIGURES:
+        fig = figure(r, tag)
+        path = out / name
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        paths.append(path)
     return paths

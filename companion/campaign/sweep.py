@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -170,14 +171,11 @@ def path_ref(p: Path) -> str:
         return str(p)
 
 
-def load_sweep(path: str | Path) -> Sweep:
-    """Read and check a sweep file and load its base mission; ConfigError on any problem."""
-    shown = str(path)
-    raw = _read_toml(Path(path), shown)
+Err = Callable[[str, str], ConfigError]
 
-    def err(key: str, reason: str) -> ConfigError:
-        return ConfigError(f"{shown}: {key}: {reason}")
 
+def _check_tables(raw: dict[str, Any], err: Err) -> dict[str, dict[str, Any]]:
+    """Every section and key known, every value checked and converted, the required keys there."""
     conv: dict[str, dict[str, Any]] = {}
     for sec, val in raw.items():
         if sec not in TABLES:
@@ -197,6 +195,11 @@ def load_sweep(path: str | Path) -> Sweep:
             if k not in out:
                 raise err(f"{sec}.{k}", "missing")
         conv[sec] = out
+    return conv
+
+
+def _check_campaign(conv: dict[str, dict[str, Any]], err: Err) -> dict[str, Any]:
+    """[campaign] present, its variants one or more and each named once."""
     if "campaign" not in conv:
         raise err("campaign", "missing (a sweep needs [campaign] with base, runs, seed and variants)")
     c = conv["campaign"]
@@ -205,70 +208,98 @@ def load_sweep(path: str | Path) -> Sweep:
         raise err("campaign.variants", "must name at least one variant")
     if len(set(variants)) != len(variants):
         raise err("campaign.variants", f"lists a variant twice: {list(variants)}")
+    return c
+
+
+def _complete_target(t: dict[str, Any], d_lo: float, err: Err) -> None:
+    """A turn needs a second segment to turn into."""
+    if "turn_deg" in t and t.get("segments", (1, 1))[1] < 2:
+        raise err("target.turn_deg", "needs segments with a high end of at least 2")
+    t.setdefault("segments", (1, 1))
+    t.setdefault("turn_deg", (0.0, 0.0))
+
+
+def _complete_obstacles(o: dict[str, Any], d_lo: float, err: Err) -> None:
+    """The placement's own keys (and not the other's), times within the shortest run, defaults."""
+    o.setdefault("placement", "path")
+    own, other = ("along_s", "offset_m"), ("x", "y")
+    if o["placement"] == "box":
+        own, other = other, own
+    for k in own:
+        if k not in o:
+            raise err(f"obstacles.{k}", f"missing (placement {o['placement']!r} needs {' and '.join(own)})")
+    for k in other:
+        if k in o:
+            raise err(f"obstacles.{k}", f"not used by placement {o['placement']!r} (it uses {' and '.join(own)})")
+    if o["placement"] == "path" and o["along_s"][1] > d_lo:
+        raise err("obstacles.along_s", f"must end within the shortest duration ({d_lo:g} s)")
+    if o["r_c"][0] >= o["r_p"][0]:
+        raise err("obstacles.r_c", f"low end ({o['r_c'][0]:g}) must be below r_p's low end ({o['r_p'][0]:g})")
+    o.setdefault("trap_pair_probability", 0.0)
+    if o["trap_pair_probability"] > 0.0:
+        if "trap_pair_at_s" not in o:
+            raise err("obstacles.trap_pair_at_s", "missing (trap_pair_probability > 0 needs it)")
+        if o["trap_pair_at_s"][1] > d_lo:
+            raise err("obstacles.trap_pair_at_s", f"must end within the shortest duration ({d_lo:g} s)")
+    o.setdefault("trap_pair_at_s", (0.0, 0.0))
+    o.setdefault("trap_pair_gap_m", (0.0, 0.0))
+    o.setdefault("clear_start_m", 0.5)
+    o.setdefault("clear_end_s", 5.0)
+    o.setdefault("clear_end_m", 0.5)
+    o.setdefault("min_gap_m", 0.0)
+    if o["clear_end_s"] > d_lo:
+        raise err("obstacles.clear_end_s", f"must not exceed the shortest duration ({d_lo:g} s)")
+
+
+def _complete_faults(f: dict[str, Any], d_lo: float, err: Err) -> None:
+    """Every onset inside the shortest run; a fault lasts a positive time."""
+    f.setdefault("probability", 1.0)
+    f.setdefault("windows", (1, 1))
+    if f["onset_s"][1] >= d_lo:
+        raise err("faults.onset_s", f"must end before the shortest duration ({d_lo:g} s), got {f['onset_s'][1]:g}")
+    if "duration_s" in f and f["duration_s"][0] <= 0.0:
+        raise err("faults.duration_s", "must be positive")
+
+
+def _complete_disturbances(ds: dict[str, Any], d_lo: float, err: Err) -> None:
+    """Every onset inside the shortest run; a disturbance lasts a positive time."""
+    ds.setdefault("probability", 1.0)
+    ds.setdefault("kind", "paper")
+    ds.setdefault("omega_rad_s", (1.0, 1.0))
+    if ds["onset_s"][1] >= d_lo:
+        raise err("disturbances.onset_s", f"must end before the shortest duration ({d_lo:g} s)")
+    if "duration_s" in ds and ds["duration_s"][0] <= 0.0:
+        raise err("disturbances.duration_s", "must be positive")
+
+
+# the scenario sections, in the order they are checked: each against the shortest duration,
+# its defaults filled in
+_COMPLETE: tuple[tuple[str, Callable[[dict[str, Any], float, Err], None]], ...] = (
+    ("target", _complete_target),
+    ("obstacles", _complete_obstacles),
+    ("faults", _complete_faults),
+    ("disturbances", _complete_disturbances),
+)
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and check a sweep file and load its base mission; ConfigError on any problem."""
+    shown = str(path)
+    raw = _read_toml(Path(path), shown)
+
+    def err(key: str, reason: str) -> ConfigError:
+        return ConfigError(f"{shown}: {key}: {reason}")
+
+    conv = _check_tables(raw, err)
+    c = _check_campaign(conv, err)
     base_path = Path(path).parent / c["base"]
     if not base_path.is_file():
         raise err("campaign.base", f"{base_path}: file not found")
     base = load_mission(base_path)  # its own ConfigError names its own file
     dur = c.get("duration_s", (base.duration_s, base.duration_s))
-    d_lo = dur[0]
-
-    t = conv.get("target")
-    if t is not None:
-        if "turn_deg" in t and t.get("segments", (1, 1))[1] < 2:
-            raise err("target.turn_deg", "needs segments with a high end of at least 2")
-        t.setdefault("segments", (1, 1))
-        t.setdefault("turn_deg", (0.0, 0.0))
-
-    o = conv.get("obstacles")
-    if o is not None:
-        o.setdefault("placement", "path")
-        own, other = ("along_s", "offset_m"), ("x", "y")
-        if o["placement"] == "box":
-            own, other = other, own
-        for k in own:
-            if k not in o:
-                raise err(f"obstacles.{k}", f"missing (placement {o['placement']!r} needs {' and '.join(own)})")
-        for k in other:
-            if k in o:
-                raise err(f"obstacles.{k}", f"not used by placement {o['placement']!r} (it uses {' and '.join(own)})")
-        if o["placement"] == "path" and o["along_s"][1] > d_lo:
-            raise err("obstacles.along_s", f"must end within the shortest duration ({d_lo:g} s)")
-        if o["r_c"][0] >= o["r_p"][0]:
-            raise err("obstacles.r_c", f"low end ({o['r_c'][0]:g}) must be below r_p's low end ({o['r_p'][0]:g})")
-        o.setdefault("trap_pair_probability", 0.0)
-        if o["trap_pair_probability"] > 0.0:
-            if "trap_pair_at_s" not in o:
-                raise err("obstacles.trap_pair_at_s", "missing (trap_pair_probability > 0 needs it)")
-            if o["trap_pair_at_s"][1] > d_lo:
-                raise err("obstacles.trap_pair_at_s", f"must end within the shortest duration ({d_lo:g} s)")
-        o.setdefault("trap_pair_at_s", (0.0, 0.0))
-        o.setdefault("trap_pair_gap_m", (0.0, 0.0))
-        o.setdefault("clear_start_m", 0.5)
-        o.setdefault("clear_end_s", 5.0)
-        o.setdefault("clear_end_m", 0.5)
-        o.setdefault("min_gap_m", 0.0)
-        if o["clear_end_s"] > d_lo:
-            raise err("obstacles.clear_end_s", f"must not exceed the shortest duration ({d_lo:g} s)")
-
-    f = conv.get("faults")
-    if f is not None:
-        f.setdefault("probability", 1.0)
-        f.setdefault("windows", (1, 1))
-        if f["onset_s"][1] >= d_lo:
-            raise err("faults.onset_s", f"must end before the shortest duration ({d_lo:g} s), got {f['onset_s'][1]:g}")
-        if "duration_s" in f and f["duration_s"][0] <= 0.0:
-            raise err("faults.duration_s", "must be positive")
-
-    ds = conv.get("disturbances")
-    if ds is not None:
-        ds.setdefault("probability", 1.0)
-        ds.setdefault("kind", "paper")
-        ds.setdefault("omega_rad_s", (1.0, 1.0))
-        if ds["onset_s"][1] >= d_lo:
-            raise err("disturbances.onset_s", f"must end before the shortest duration ({d_lo:g} s)")
-        if "duration_s" in ds and ds["duration_s"][0] <= 0.0:
-            raise err("disturbances.duration_s", "must be positive")
-
+    for sec, complete in _COMPLETE:
+        if conv.get(sec) is not None:
+            complete(conv[sec], dur[0], err)
     return Sweep(
         source=shown,
         name=c.get("name", Path(path).stem),
@@ -277,12 +308,12 @@ def load_sweep(path: str | Path) -> Sweep:
         fingerprint=fingerprint(base),
         runs=c["runs"],
         seed=c["seed"],
-        variants=tuple(variants),
+        variants=tuple(c["variants"]),
         duration_s=dur,
-        target=t,
-        obstacles=o,
-        faults=f,
-        disturbances=ds,
+        target=conv.get("target"),
+        obstacles=conv.get("obstacles"),
+        faults=conv.get("faults"),
+        disturbances=conv.get("disturbances"),
     )
 
 

@@ -265,22 +265,16 @@ class UdpEndpoint:
             stats.rx_bad += 1  # no MAVLink sender batches this much
             return out
         by_type = stats.rx_by_type
-        key = (self.fast_ids, self.skip_ids)
-        if self._route_key != key:  # msgid → (codec, decode?) for the fast path
-            self._route = {m: (codec_for(m), m in key[0]) for m in key[0] | key[1] if codec_for(m) is not None}
-            # … and for its common case: (CRC extra, the record maker or None to only check, name)
-            self._route_fast = {m: (c.crc_extra, c.unpack if d else None, c.name) for m, (c, d) in self._route.items()}
-            self._route_key = key
-        route = self._route if not self.signing else _NO_ROUTE
+        if self._route_key != (self.fast_ids, self.skip_ids):
+            self._build_routes()
         fast = self._route_fast if not self.signing else _NO_ROUTE
         allowed = self.allowed
         fast_ok = 0
         i = 0
         while i < n:
-            b0 = data[i]
-            # the common case first, in a few steps: a whole unsigned MAVLink 2 frame of a
-            # routed id from an allowed sender (anything else, the general path below)
-            if b0 == 0xFD and i + 12 <= n and not data[i + 2]:
+            # the common case inline, in a few steps: a whole unsigned MAVLink 2 frame of a
+            # routed id from an allowed sender (anything else, _ingest_other)
+            if data[i] == 0xFD and i + 12 <= n and not data[i + 2]:
                 r = fast.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
                 end = i + 10 + data[i + 1]
                 if r is not None and end + 2 <= n and (allowed is None or (data[i + 5], data[i + 6]) in allowed):
@@ -297,71 +291,87 @@ class UdpEndpoint:
                     recorded.append(frame)
                     i = end + 2
                     continue
-            if b0 == 0xFD:
-                if i + 12 > n:
-                    stats.rx_bad += 1
-                    break
-                flags = data[i + 2]
-                size = 12 + data[i + 1] + (13 if flags & 1 else 0)
-                msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-            elif b0 == 0xFE:
-                if i + 8 > n:
-                    stats.rx_bad += 1
-                    break
-                flags, size, msgid = 0, 8 + data[i + 1], data[i + 5]
-            else:
-                i = self._next_magic(data, i + 1)
-                stats.rx_bad += 1
-                continue
-            if i + size > n or flags & 0xFE:
-                stats.rx_bad += 1
-                i = self._next_magic(data, i + 1)
-                continue
-            if allowed is not None:
-                sender = (data[i + 5], data[i + 6]) if b0 == 0xFD else (data[i + 3], data[i + 4])
-                if sender not in allowed:  # not decoded at all (the CRC is not even checked)
-                    stats.rx_foreign += 1
-                    i += size
-                    continue
-            frame = data[i : i + size]
-            r = route.get(msgid) if b0 == 0xFD else None
-            if r is not None:
-                c, decode = r
-                if decode:
-                    rec = c.parse(frame)
-                    ok = rec is not None
-                else:
-                    rec, ok = None, c.check(frame)
-                if not ok:
-                    stats.rx_bad += 1
-                    i = self._next_magic(data, i + 1)  # the length may be what is wrong
-                    continue
-                if rec is not None:
-                    out.append(rec)
-                stats.rx_packets += 1
-                name = c.name
-                by_type[name] = by_type.get(name, 0) + 1
-                recorded.append(frame)
-                i += size
-                continue
-            cls = mavlink.mavlink_map.get(msgid)
-            if cls is not None and not flags & 1:
-                hdr = 10 if b0 == 0xFD else 6
-                body_end = hdr + data[i + 1]
-                got = frame[body_end] | (frame[body_end + 1] << 8)
-                if _crc(bytes([cls.crc_extra]), _crc(frame[1:body_end], 0xFFFF)) != got:
-                    stats.rx_bad += 1
-                    i = self._next_magic(data, i + 1)
-                    continue
-            m = self._decode_one(frame, recorded)
-            if m is not None:
-                out.append(m)
-            i += size
+            i = self._ingest_other(data, i, out, recorded)
         stats.rx_packets += fast_ok
         if self.tlog is not None and recorded:
             # written with the next record (our answer, sent first), in this order: see defer_many
             self.tlog.defer_many(recorded)
         return out
+
+    def _build_routes(self) -> None:
+        """msgid → (codec, decode?) for the fast path, and for its common case (CRC extra,
+        the record maker or None to only check, name); rebuilt when fast_ids or skip_ids change."""
+        key = (self.fast_ids, self.skip_ids)
+        self._route = {m: (codec_for(m), m in key[0]) for m in key[0] | key[1] if codec_for(m) is not None}
+        self._route_fast = {m: (c.crc_extra, c.unpack if d else None, c.name) for m, (c, d) in self._route.items()}
+        self._route_key = key
+
+    def _ingest_other(self, data: bytes, i: int, out: list, recorded: list[bytes]) -> int:
+        """The frame (or junk) at data[i] that is not the common case: delimited, its sender
+        checked, then the fast codec (routed MAVLink 2 ids) or pymavlink. Returns where to go on."""
+        stats = self.stats
+        n = len(data)
+        b0 = data[i]
+        if b0 == 0xFD:
+            if i + 12 > n:
+                stats.rx_bad += 1
+                return n
+            flags = data[i + 2]
+            size = 12 + data[i + 1] + (13 if flags & 1 else 0)
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        elif b0 == 0xFE:
+            if i + 8 > n:
+                stats.rx_bad += 1
+                return n
+            flags, size, msgid = 0, 8 + data[i + 1], data[i + 5]
+        else:
+            stats.rx_bad += 1
+            return self._next_magic(data, i + 1)
+        if i + size > n or flags & 0xFE:
+            stats.rx_bad += 1
+            return self._next_magic(data, i + 1)
+        allowed = self.allowed
+        if allowed is not None:
+            sender = (data[i + 5], data[i + 6]) if b0 == 0xFD else (data[i + 3], data[i + 4])
+            if sender not in allowed:  # not decoded at all (the CRC is not even checked)
+                stats.rx_foreign += 1
+                return i + size
+        frame = data[i : i + size]
+        r = (self._route if not self.signing else _NO_ROUTE).get(msgid) if b0 == 0xFD else None
+        if r is not None:
+            return self._ingest_routed(r, data, i, frame, out, recorded)
+        cls = mavlink.mavlink_map.get(msgid)
+        if cls is not None and not flags & 1:
+            hdr = 10 if b0 == 0xFD else 6
+            body_end = hdr + data[i + 1]
+            got = frame[body_end] | (frame[body_end + 1] << 8)
+            if _crc(bytes([cls.crc_extra]), _crc(frame[1:body_end], 0xFFFF)) != got:
+                stats.rx_bad += 1
+                return self._next_magic(data, i + 1)
+        m = self._decode_one(frame, recorded)
+        if m is not None:
+            out.append(m)
+        return i + size
+
+    def _ingest_routed(self, r: tuple, data: bytes, i: int, frame: bytes, out: list, recorded: list[bytes]) -> int:
+        """A delimited frame of a routed id through its codec: parsed (fast_ids) or only checked (skip_ids)."""
+        stats = self.stats
+        c, decode = r
+        if decode:
+            rec = c.parse(frame)
+            ok = rec is not None
+        else:
+            rec, ok = None, c.check(frame)
+        if not ok:
+            stats.rx_bad += 1
+            return self._next_magic(data, i + 1)  # the length may be what is wrong
+        if rec is not None:
+            out.append(rec)
+        stats.rx_packets += 1
+        name = c.name
+        stats.rx_by_type[name] = stats.rx_by_type.get(name, 0) + 1
+        recorded.append(frame)
+        return i + len(frame)
 
     @staticmethod
     def _next_magic(data: bytes, start: int) -> int:

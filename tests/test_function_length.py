@@ -23,6 +23,7 @@ SPLIT = (
     ("companion/logs/dataflash_reader.py", "read_dataflash"),
     ("companion/plots.py", "write_plots"),
     ("companion/campaign/sweep.py", "load_sweep"),
+    ("companion/link.py", "UdpEndpoint._ingest"),
 )
 
 

@@ -305,6 +305,11 @@ def test_no_servo_packet_ends_the_wait_with_a_reason(tmp_path: Path) -> None:
         srv.run(None)
 
 
+# the CLI tests bind instance 1's port (UDP 9012): one xdist worker runs them, one after the other
+PORT_9012 = pytest.mark.xdist_group("ardupilot_json_udp_9012")
+
+
+@PORT_9012
 def test_the_cli_stops_cleanly_on_sigterm_with_the_truth_written(tmp_path: Path) -> None:
     truth = tmp_path / "t.npz"
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "serve", str(MISSION), "--ardupilot-json",
@@ -326,6 +331,7 @@ def test_the_cli_stops_cleanly_on_sigterm_with_the_truth_written(tmp_path: Path)
     assert len(z["t"]) == 50 and json.loads(str(z["meta"]))["json"]["frames"] == 50
 
 
+@PORT_9012
 def test_cli_usage_errors_are_one_line(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "serve", str(MISSION), "--ardupilot-json", "--tcp"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
@@ -362,6 +368,7 @@ def test_describe_names_the_arducopter_channels(capsys) -> None:
     assert "motors 1..4 on output channels 1 2 3 4" in capsys.readouterr().out
 
 
+@PORT_9012
 def test_serving_a_vehicle_that_is_not_a_quad_x_is_refused_in_one_line() -> None:
     from conftest import mission_variant
 

@@ -68,6 +68,12 @@ SLOW = (
     "tests/test_hil_sensors.py::test_the_batch_plant_touches_down_bit_for_bit_like_the_single_one",
     "tests/test_guided.py::test_guided_sequence_waits_for_the_estimate_and_the_take_off",
     "tests/test_guided.py::test_legacy_firmware_gets_request_data_stream",
+    "tests/test_guided.py::test_attitude_setpoints_set_thrust_as_thrust_first",
+    "tests/test_replay.py::test_a_changed_controller_is_caught_by_the_rerun",
+    "tests/test_replay.py::test_counts_equal_pymavlinks_own_read_of_the_file",
+    "tests/test_batch.py::test_batch_timings_are_labelled_the_batchs",
+    "tests/test_offboard.py::test_telemetry_loss_stops_the_setpoint_stream_and_says_so",  # wall clock
+    "tests/test_lossy.py::test_compensated_takeoff_through_loss_and_jitter",  # wall clock
 )
 
 

@@ -42,12 +42,11 @@ browser:
 # clock (marker realtime) alone. Long scenarios (marker slow) run in `make test-slow`; `make test-all`
 # runs everything in one process, the codec properties over every message class included.
 PYTEST_WORKERS ?= 2
-# the bench extra too: tests/test_bench.py runs the rotorpy comparison's code once (--quick)
-test: $(STAMP) $(BENCH_STAMP) build lint browser
+test: $(STAMP) build lint browser
 	$(BIN)/python -m pytest --ignore=tests/sitl -m "not slow and not realtime" -n $(PYTEST_WORKERS) --dist loadgroup
 	$(BIN)/python -m pytest --ignore=tests/sitl -m "realtime and not slow"
 
-test-all: $(STAMP) build lint browser
+test-all: $(STAMP) $(BENCH_STAMP) build lint browser
 	APF_CODEC_ALL=1 $(BIN)/python -m pytest --ignore=tests/sitl
 
 # against the real autopilots: PX4 SITL from $$PX4_SITL_DIR or ../shared/sitl/px4, ArduCopter SITL from
@@ -58,7 +57,8 @@ sitl: $(STAMP) build
 # the long scenarios (marker slow: a 600 s mission, the batch-vs-single and batch campaign runs, the
 # UDP spoof pair, a replayed session; ≈ 4 min),
 # run by CI after `make sitl`
-test-slow: $(STAMP) build
+# the bench extra too: tests/test_bench.py runs the rotorpy comparison's code once (--quick)
+test-slow: $(STAMP) $(BENCH_STAMP) build
 	$(BIN)/python -m pytest --ignore=tests/sitl -m slow -v
 
 lint: $(STAMP)

@@ -156,11 +156,10 @@ SIH_DEFAULT_TUNING = _quad_x_authority(5.0, 0.2, 0.1, 0.025, 0.03)
 
 def rate_gain_params(p: VehicleParams, tuned_on: RateTuning) -> dict[str, float]:
     """MC_ROLLRATE_K, MC_PITCHRATE_K and MC_YAWRATE_K (PX4's global rate-loop gains) that give the
-    mission's vehicle the rate loop the airframe was tuned for. The paper's quadrotor has ≈4× the
-    roll authority of SIH's default vehicle per unit setpoint: with the default gains it shook in
-    hover (accelerometer σ 1.2 m/s², roll rate 0.11 rad/s RMS), PX4's EKF2 then carried a 2–3°
-    tilt error and a 0.5 m/s velocity error, and the flown path came 0.7 m closer to an obstacle
-    than the reference it was sent."""
+    mission's vehicle the rate loop the airframe was tuned for: the ratio of the authorities, never
+    above 1 (a vehicle with less authority keeps the airframe's gains). The paper's quadrotor has
+    ≈4× the roll authority of SIH's default vehicle per unit setpoint. Measured on SIH the effect
+    was small: the position-level wobble (0.2–1 Hz) and EKF2's velocity error stayed."""
     arms = [math.hypot(r.x_frd_m, r.y_frd_m) / math.sqrt(2.0) for r in p.rotors]
     own = _quad_x_authority(p.f_max, sum(arms) / len(arms), p.c * p.f_max, max(p.Jx, p.Jy), p.Jz)
     k = min(tuned_on.roll_pitch / own.roll_pitch, 1.0), min(tuned_on.yaw / own.yaw, 1.0)

@@ -16,11 +16,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --no-deps 'mavproxy>=1.8'
 	@touch $(STAMP)
 
-# The compiled fast path (companion/fastpath.py): the math modules compiled by mypyc from
+# The compiled fast path (quadmodel/fastpath.py): the math modules compiled by mypyc from
 # their own source; rebuilt only when a source changed. Without a C compiler the
 # interpreted modules run (slower, same results).
 build: $(STAMP)
-	@APF_PURE=1 $(BIN)/python -c 'import sys, companion.fastpath as f; sys.exit(f.main(sys.argv[1:]))' build --if-stale --quiet || echo "fast path not built: running interpreted"
+	@APF_PURE=1 $(BIN)/python -c 'import sys, quadmodel.fastpath as f; sys.exit(f.main(sys.argv[1:]))' build --if-stale --quiet || echo "fast path not built: running interpreted"
 
 # ends with what the FTC and the height factor each buy: the realistic paper mission flown
 # by every variant, one line each (improved passes; no-ftc crashes, traditional and
@@ -57,12 +57,12 @@ sitl: $(STAMP) build
 # the long scenarios (marker slow: a 600 s mission, the batch-vs-single and batch campaign runs, the
 # UDP spoof pair, a replayed session; ≈ 4 min),
 # run by CI after `make sitl`
-# the bench extra too: tests/test_bench.py runs the rotorpy comparison's code once (--quick)
+# the bench extra too: tests/project/test_bench.py runs the rotorpy comparison's code once (--quick)
 test-slow: $(STAMP) $(BENCH_STAMP) build
 	$(BIN)/python -m pytest --ignore=tests/sitl -m slow -v
 
 lint: $(STAMP)
-	$(BIN)/ruff check companion sim_bridge tests bench
+	$(BIN)/ruff check quadmodel mavio companion sim_bridge tests bench
 
 # the bench extra (rotorpy, the simulator compared against) on top of the test install
 $(BENCH_STAMP): $(STAMP) pyproject.toml
@@ -75,5 +75,5 @@ bench: $(STAMP) build $(BENCH_STAMP)
 	$(BIN)/python bench/bench_all.py --json $(OUT)/bench.json
 
 clean:
-	-$(BIN)/python -c 'import companion.fastpath as f; f.clean()'
+	-$(BIN)/python -c 'import quadmodel.fastpath as f; f.clean()'
 	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .mypy_cache build

@@ -58,7 +58,7 @@ import bench_rss  # noqa: E402
 from targets import limit  # noqa: E402  (every target's one source)
 from targets import text as target_text  # noqa: E402
 
-from companion.mission.schema import load_mission  # noqa: E402
+from quadmodel.schema import load_mission  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -157,8 +157,8 @@ _PURE_MISSION = """
 import json, sys
 sys.path.insert(0, sys.argv[1])
 import bench_core
-from companion import fastpath
-from companion.mission.schema import load_mission
+from quadmodel import fastpath
+from quadmodel.schema import load_mission
 ms = load_mission(bench_core.PAPER)
 tick = bench_core.bench_tick(ms, n=int(sys.argv[3]), repeats=int(sys.argv[2]))[0]
 print(json.dumps({"mode": fastpath.activate(), "rtf": bench_core.bench_mission(ms, repeats=int(sys.argv[2])),
@@ -170,7 +170,7 @@ print(json.dumps({"mode": fastpath.activate(), "rtf": bench_core.bench_mission(m
 def _fastpath(ctx: Context) -> list[Row]:
     """What the compiled core bought: the same in-process mission with the interpreted
     sources (APF_PURE=1, a child process) beside the compiled one, in the same run."""
-    from companion import fastpath
+    from quadmodel import fastpath
 
     n = ctx.reps(3)
     ctx.progress(f"in-process paper mission, interpreted (APF_PURE=1) and compiled ×{n}")

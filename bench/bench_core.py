@@ -15,11 +15,11 @@ from pathlib import Path
 
 from targets import limit, text
 
-from companion.controller import Controller
+from companion.control.controller import Controller
 from companion.mission.runner import run_mission
-from companion.mission.schema import load_mission
-from companion.state import VehicleState
-from sim_bridge.dynamics import PlantState, QuadrotorPlant
+from quadmodel.dynamics import PlantState, QuadrotorPlant
+from quadmodel.schema import load_mission
+from quadmodel.state import VehicleState
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "missions" / "paper.toml"
@@ -63,7 +63,7 @@ def bench_tick(ms, n: int = 5000, repeats: int = 7) -> tuple[list[float], list[f
 def bench_estimator(ms, n: int = 20000, repeats: int = 7) -> list[float]:
     """Per-update µs of the wrench estimator on the recorded states of a paper run (issue #7: ≤ 20 µs)."""
     from companion.estimation.wrench import WrenchEstimator
-    from companion.frames import euler_to_quat
+    from quadmodel.frames import euler_to_quat
 
     L = run_mission(ms).log
     v, height, f_act, eul = L["v"], L["p"][:, 2], L["f_act"], L["euler"]

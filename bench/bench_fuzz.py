@@ -17,10 +17,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from companion.link import UdpEndpoint
 from companion.mission.metrics import compute_metrics, evaluate
-from companion.mission.schema import load_mission
 from companion.mission.udp_runner import run_mission_udp
+from mavio.link import UdpEndpoint
+from quadmodel.schema import load_mission
 from sim_bridge.fuzz import Fuzzer
 from sim_bridge.netem import TO_CLIENT, TO_SERVER
 from sim_bridge.vehicle_face import VehicleFace

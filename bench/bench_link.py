@@ -15,9 +15,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import companion.link as link
-from companion.mission.schema import load_mission
+import mavio.link as link
 from companion.mission.udp_runner import run_mission_udp
+from quadmodel.schema import load_mission
 
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "missions" / "paper.toml"
 

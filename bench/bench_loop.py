@@ -1,6 +1,6 @@
 """Where a UDP lockstep interval's time goes, on both processes, measured: the paper
 mission flown over loopback MAVLink (sim-bridge + companion, as `companion mission run`)
-with companion.loopprof on (APF_LOOP_PROFILE), each process timing its own parts.
+with mavio.loopprof on (APF_LOOP_PROFILE), each process timing its own parts.
 
 Parts (µs per control interval, exclusive): wait (poll and the spin before it: the
 other process's turn, the loopback and the wake-up), socket (recvfrom, sendto), decode
@@ -27,9 +27,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from companion import loopprof  # noqa: E402
-from companion.mission.schema import load_mission  # noqa: E402
 from companion.mission.udp_runner import run_mission_udp  # noqa: E402
+from mavio import loopprof  # noqa: E402
+from quadmodel.schema import load_mission  # noqa: E402
 
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "missions" / "paper.toml"
 PROCESSES = ("companion", "sim-bridge")

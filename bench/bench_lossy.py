@@ -4,7 +4,7 @@ whether it completed, collisions, final |z1| (target < 0.5 m) and peak height, t
 summary.
 
 By default the companion flies with delay compensation (`--latency-budget`, see
-companion/predictor.py) and sim-bridge plays the commands out at their stamped time
+companion/estimation/predictor.py) and sim-bridge plays the commands out at their stamped time
 (`--playout`). `--plain` flies without either, as before: the paper's gains do not
 survive the raw link (the vehicle comes down or collides).
 
@@ -33,8 +33,8 @@ from collections import namedtuple
 from pathlib import Path
 
 from companion.mission.metrics import compute_metrics
-from companion.mission.schema import load_mission
 from companion.mission.udp_runner import LinkRunError, run_mission_udp
+from quadmodel.schema import load_mission
 
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "missions" / "paper.toml"
 
@@ -59,9 +59,9 @@ def fly_in_process(mission: Path, budget_s: float, loss: float, max_delay: int, 
     probability `loss` and delayed 0..max_delay intervals (seeded); every datagram carries
     the commands not yet due, as direct mode sends them. Returns (final |z1|, collisions,
     intervals without their own command)."""
-    from companion.controller import Controller
-    from companion.predictor import DelayCompensator
-    from companion.wire import decode_commands, decode_state, encode_commands, encode_state
+    from companion.control.controller import Controller
+    from companion.estimation.predictor import DelayCompensator
+    from mavio.wire import decode_commands, decode_state, encode_commands, encode_state
     from sim_bridge.engine import SimEngine
     from sim_bridge.server import PlayoutBuffer
 

@@ -28,8 +28,8 @@ import psutil  # noqa: E402
 from companion.autopilot import flight as flight_mod  # noqa: E402
 from companion.autopilot import px4 as px4_sitl  # noqa: E402
 from companion.autopilot.orchestrate import AutopilotOptions, Px4Session, truth_metrics  # noqa: E402
-from companion.link import UdpEndpoint  # noqa: E402
-from companion.mission.schema import load_mission  # noqa: E402
+from mavio.link import UdpEndpoint  # noqa: E402
+from quadmodel.schema import load_mission  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "configs" / "missions" / "paper-px4.toml"

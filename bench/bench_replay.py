@@ -16,7 +16,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-from companion.replay import replay
+from companion.replay.session import replay
 
 LOG = (
     Path(__file__).resolve().parent.parent / "tests" / "data" / "logs" / "ardupilot_copter_real_cmac_2015_dronekit.tlog"

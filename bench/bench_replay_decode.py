@@ -24,7 +24,7 @@ from pathlib import Path
 from pymavlink import DFReader, mavutil
 
 from companion.logs.tlog_reader import TlogFile
-from companion.replay import replay
+from companion.replay.session import replay
 
 LOGS = Path(__file__).resolve().parent.parent / "tests" / "data" / "logs"
 TLOGS = [LOGS / "ardupilot_copter_real_cmac_2015_dronekit.tlog", LOGS / "px4_sitl_offboard_session_motor3.tlog"]

@@ -25,7 +25,7 @@ and our linear drag K both zero), unsaturated. Control and physics run at the sa
   RK4 step per control period, the integration ours does, with `step()`'s own clipping,
   quaternion renormalisation and ground handling, by the same `SE3Control`. The like-for-like
   row: the same integration work per step, so the ratio measures the code, not the solver.
-- **ours**: `sim_bridge.dynamics.QuadrotorPlant` (one RK4 step per control period) flown
+- **ours**: `quadmodel.dynamics.QuadrotorPlant` (one RK4 step per control period) flown
   by the companion's whole `Controller` (APF reference with no obstacles, position loop,
   adaptive backstepping FTC, allocation, wrench estimator) with the shipped realistic gains
   (configs/gains/realistic.toml: the ideal set's k4·dt would exceed 1 at 100 Hz).
@@ -46,12 +46,13 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from companion.controller import Controller, ControllerConfig
-from companion.frames import frd_to_flu
-from companion.mission.schema import load_mission
-from companion.state import TargetState, VehicleState
-from companion.vehicle import VehicleParams
-from sim_bridge.dynamics import PlantState, QuadrotorPlant
+from companion.control.controller import Controller
+from quadmodel.dynamics import PlantState, QuadrotorPlant
+from quadmodel.frames import frd_to_flu
+from quadmodel.params import ControllerConfig
+from quadmodel.schema import load_mission
+from quadmodel.state import TargetState, VehicleState
+from quadmodel.vehicle import VehicleParams
 
 ROOT = Path(__file__).resolve().parent.parent
 VEHICLE_MISSION = ROOT / "configs" / "missions" / "paper.toml"  # the paper quad

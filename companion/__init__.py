@@ -2,6 +2,4 @@
 
 __version__ = "0.1.0"
 
-from companion import fastpath as _fastpath  # noqa: E402
-
-_fastpath.activate()  # compiled math modules, or their sources when stale (companion/fastpath.py)
+import quadmodel  # noqa: E402,F401  (decides compiled or interpreted math: quadmodel/fastpath.py)

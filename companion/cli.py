@@ -14,12 +14,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from companion import signals
-from companion.controller import RHO_SOURCES
 from companion.mission.metrics import compute_metrics, evaluate
-from companion.mission.model import VARIANTS, Mission
-from companion.mission.runner import RunResult, run_mission
-from companion.mission.schema import ConfigError, load_mission
+from companion.mission.runner import run_mission
+from companion.modes.record import RunResult
+from mavio import signals
+from quadmodel.mission import VARIANTS, Mission
+from quadmodel.params import RHO_SOURCES
+from quadmodel.schema import ConfigError, load_mission
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -152,8 +153,9 @@ def _run_one(ms: Mission, variant: str, quiet: bool, in_process: bool = True, tl
 def cmd_mission_autopilot(a: argparse.Namespace) -> int:
     """--autopilot px4: sim-bridge + a stock PX4 SITL + this companion in OFFBOARD, scored on the truth."""
     from companion.autopilot.ardupilot import ArduPilotNotFound
+    from companion.autopilot.dispatch import fly
     from companion.autopilot.flight import FlightError
-    from companion.autopilot.orchestrate import AutopilotOptions, CannotFly, evaluate_autopilot, fly
+    from companion.autopilot.orchestrate import AutopilotOptions, CannotFly, evaluate_autopilot
     from companion.autopilot.px4 import Px4NotFound
 
     ardu = a.autopilot.startswith("ardupilot")
@@ -265,7 +267,7 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
         print("companion: error: --signing-key signs the MAVLink link; drop --in-process", file=sys.stderr)
         return EXIT_USAGE
     if a.signing_key:
-        from companion.link import SigningError, load_signing_key
+        from mavio.link import SigningError, load_signing_key
 
         try:
             load_signing_key(a.signing_key)
@@ -301,13 +303,13 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
         Path(a.json).write_text(json.dumps(m, indent=2) + "\n")
         print(f"metrics written to {a.json}")
     if a.plots:
-        from companion.plots import write_plots
+        from companion.mission.plots import write_plots
 
         paths = write_plots(r, a.plots)
         print(f"plots written: {', '.join(str(p) for p in paths)}")
     if a.out:
-        from companion.replay import replay, report_data
-        from companion.report import write_report
+        from companion.replay.report import write_report
+        from companion.replay.session import replay, report_data
 
         rr = replay(a.tlog, a.mission)
         print(f"report written to {write_report(report_data(rr, m), Path(a.out) / 'report.html')}")
@@ -408,7 +410,7 @@ class _Bar:
 
 def _replay(a: argparse.Namespace, estimator: str):
     from companion.logs.tlog_reader import LogError
-    from companion.replay import replay
+    from companion.replay.session import replay
 
     bar = _Bar(f"reading {Path(a.log).name}") if not a.quiet else None
     try:
@@ -424,12 +426,12 @@ def _replay(a: argparse.Namespace, estimator: str):
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
-    from companion.replay import report_data, summary, write_csv
+    from companion.replay.session import report_data, summary, write_csv
 
     r = _replay(a, a.estimator)
     if r is None:
         return EXIT_USAGE
-    from companion.replay_text import print_replay
+    from companion.replay.text import print_replay
 
     s = summary(r)
     print_replay(r)
@@ -440,7 +442,7 @@ def cmd_replay(a: argparse.Namespace) -> int:
     if a.csv:
         print(f"samples written to {write_csv(r, a.csv)}")
     if a.plots or a.report:
-        from companion.report import render_figures, write_report
+        from companion.replay.report import render_figures, write_report
 
         if a.flight is not None and not 1 <= a.flight <= len(r.log.flights):
             print(f"companion: error: --flight {a.flight}: the log has {len(r.log.flights)} armed flight(s)",
@@ -460,8 +462,8 @@ def cmd_replay(a: argparse.Namespace) -> int:
 
 def cmd_report(a: argparse.Namespace) -> int:
     """A run directory (from `mission run --out`) or a log → one HTML page."""
-    from companion.replay import report_data
-    from companion.report import write_report
+    from companion.replay.report import write_report
+    from companion.replay.session import report_data
 
     src = Path(a.source)
     metrics = None
@@ -659,7 +661,7 @@ def _add_run_parser(sub: Any) -> None:
                     help="direct mode over a slow or jittery link, against `sim-bridge serve --speed F --playout`: "
                     "stamp each command for the simulated time S after its state (≥ the worst delay there and "
                     "back, e.g. 0.048) and compute it from the state predicted for then (see "
-                    "companion/predictor.py); default: answer each state at once")  # fmt: skip
+                    "companion/estimation/predictor.py); default: answer each state at once")  # fmt: skip
     rn.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing on the vehicle link (a 0600 key file)")
     rn.add_argument("--quiet", action="store_true")
     rn.set_defaults(func=cmd_run)
@@ -789,8 +791,8 @@ def cmd_offboard(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:
         return cmd_offboard_ardupilot(a, ms)
     if a.setpoint == "position":
         return cmd_offboard_px4(a, ms, key)
-    # PX4 with attitude setpoints: the older wall-clock client (companion.offboard)
-    from companion.offboard import Offboard, OffboardRefused
+    # PX4 with attitude setpoints: the older wall-clock client (companion.modes.offboard)
+    from companion.modes.offboard import Offboard, OffboardRefused
 
     tlog = a.tlog or _default_tlog(ms, f"offboard-{a.autopilot}")
     try:
@@ -810,9 +812,9 @@ def cmd_offboard(a: argparse.Namespace, ms: Mission, key: bytes | None) -> int:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
-    from companion.direct import run_direct
-    from companion.failsafe import FailsafeConfig
-    from companion.link import SigningError, load_signing_key
+    from companion.modes.direct import run_direct
+    from companion.modes.failsafe import FailsafeConfig
+    from mavio.link import SigningError, load_signing_key
 
     ms = _load(a.mission)
     key = None

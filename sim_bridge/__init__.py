@@ -2,4 +2,4 @@
 
 __version__ = "0.1.0"
 
-import companion  # noqa: E402,F401  (decides compiled or interpreted math: companion/fastpath.py)
+import quadmodel  # noqa: E402,F401  (decides compiled or interpreted math: quadmodel/fastpath.py)

@@ -37,7 +37,7 @@ to the ArduCopter motor at its bearing with its spin, so the mission's "motor 3"
 physical rotor whatever the numbering: for the paper's rotor table (PX4's quad X order,
 the same layout) mission motor i is channel i. A PWM becomes the normalized command
 (pwm − 1000)/1000 clipped to [0, 1] (MOT_PWM_MIN/MAX 1000/2000), then thrust through the
-plant's curve, as for HIL_ACTUATOR_CONTROLS (companion.wire.decode_commands).
+plant's curve, as for HIL_ACTUATOR_CONTROLS (mavio.wire.decode_commands).
 """
 
 from __future__ import annotations
@@ -50,10 +50,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from companion.frames import quat_conj, quat_enu_flu_to_ned_frd, quat_rotate
-from companion.mission.model import Mission
-from companion.vehicle import VehicleParams
-from companion.wire import decode_commands
+from mavio.wire import decode_commands
+from quadmodel.frames import quat_conj, quat_enu_flu_to_ned_frd, quat_rotate
+from quadmodel.mission import Mission
+from quadmodel.vehicle import VehicleParams
 from sim_bridge.control import ControlPort
 from sim_bridge.engine import SimEngine
 from sim_bridge.server import PeerTimeout, TruthLog

@@ -1,6 +1,6 @@
 """N scenarios' truth models stepped together (issue #6's batch simulator): every value
 that is one float per scenario is an array over scenarios, and the physics is the very
-source of sim_bridge/dynamics.py and faults.py run over those arrays (companion/arraymode.py).
+source of quadmodel/dynamics.py and faults.py run over those arrays (quadmodel/arraymode.py).
 
 Per-scenario schedules (faults, disturbances) and obstacle fields are padded to a common
 shape with entries that never act (windows that never open, cylinders far away), so the
@@ -15,10 +15,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from companion import arraymode
-from companion.mission.model import Mission
-from sim_bridge.dynamics import PlantState
-from sim_bridge.world import World, cylinder
+from quadmodel import arraymode
+from quadmodel.dynamics import PlantState
+from quadmodel.mission import Mission
+from quadmodel.world import World, cylinder
 
 INF = math.inf
 
@@ -69,7 +69,7 @@ def padded_obstacles(A, mss: Sequence[Mission]) -> tuple:
     out = []
     for j in range(n):
         got = [_FAR if j >= len(m.obstacles) else _shape(m.obstacles[j]) for m in mss]
-        out.append(A.apf.Obstacle(*(_col(c) for c in zip(*got))))
+        out.append(A.world.Obstacle(*(_col(c) for c in zip(*got))))
     return tuple(out)
 
 
@@ -108,7 +108,7 @@ class BatchPlant:
 
     def step(self, thrusts: list) -> np.ndarray:
         """Hold each scenario's motor setpoints (N, arrays over scenarios) for one control
-        interval (sim_bridge/dynamics.py's advance, over arrays). Returns where a command was clipped."""
+        interval (quadmodel/dynamics.py's advance, over arrays). Returns where a command was clipped."""
         plant, dt, where = self.plant, self.dt, np.where
         c, sat = plant.clip(thrusts)
         x, f, landed = self.x, self.f, self.landed

@@ -7,9 +7,9 @@ import argparse
 import math
 import sys
 
-from companion import signals
-from companion.mission.schema import ConfigError, load_mission
-from companion.vehicle import effectiveness_matrix
+from mavio import signals
+from quadmodel.schema import ConfigError, load_mission
+from quadmodel.vehicle import effectiveness_matrix
 
 
 def _udp_url(text: str) -> tuple[str, int]:
@@ -79,7 +79,7 @@ def cmd_serve(a: argparse.Namespace) -> int:
         return 2
     key = None
     if a.signing_key:
-        from companion.link import SigningError, load_signing_key
+        from mavio.link import SigningError, load_signing_key
 
         try:
             key = load_signing_key(a.signing_key)

@@ -26,7 +26,7 @@ import math
 import time
 from dataclasses import dataclass
 
-from companion.link import UdpEndpoint, mavlink
+from mavio.link import UdpEndpoint, mavlink
 
 MAV_CMD_MISSION_EPOCH = 31010
 MAV_CMD_CLIENT_CLOCK = 31011

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from companion.mission.model import Mission
-from companion.state import VehicleState
-from sim_bridge.dynamics import PlantState, QuadrotorPlant
-from sim_bridge.sensors import NoisySensor
-from sim_bridge.world import World
+from quadmodel.dynamics import PlantState, QuadrotorPlant
+from quadmodel.mission import Mission
+from quadmodel.sensors import NoisySensor
+from quadmodel.state import VehicleState
+from quadmodel.world import World
 
 
 @dataclass(slots=True)
@@ -74,7 +74,7 @@ class SimEngine:
         """Mission time t = 0 at simulated time epoch_s from now on (faults, disturbances)."""
         from dataclasses import replace
 
-        from sim_bridge.faults import shifted
+        from quadmodel.faults import shifted
 
         f, d = shifted(self.base_mission.faults, self.base_mission.disturbances, epoch_s)
         self.mission = replace(self.base_mission, faults=f, disturbances=d)

@@ -1,5 +1,5 @@
 """The raw sensors an autopilot's estimator reads (HIL_SENSOR, HIL_GPS), with seeded noise,
-bias and quantisation (the mission's [sensors], companion.mission.model.Sensors).
+bias and quantisation (the mission's [sensors], quadmodel.mission.Sensors).
 
 PX4 checks its sensors: a barometer or magnetometer whose value does not change over many
 samples is "STALE" and fails pre-arm, and EKF2 expects the noise of real sensors. So the
@@ -17,11 +17,11 @@ GPS would give:
   altitude), velocity + white noise, at the message's degE7 / mm / cm/s resolution;
   eph/epv and the satellite count vary with a slow "sky quality" process.
 
-Who reads what: a companion flying sim-bridge directly (companion/direct.py) skips
+Who reads what: a companion flying sim-bridge directly (companion/modes/direct.py) skips
 HIL_SENSOR and HIL_GPS unread and flies by LOCAL_POSITION_NED / ATTITUDE_QUATERNION /
 HIL_STATE_QUATERNION, so these errors change nothing it computes; the in-process runner
 never builds these messages. The draws come from their own numpy Generators, seeded from
-the mission seed apart from sim_bridge.sensors.NoisySensor's, so the estimator-noise
+the mission seed apart from quadmodel.sensors.NoisySensor's, so the estimator-noise
 draws are the same with or without them, and one seed gives the same messages bit for bit.
 """
 
@@ -31,9 +31,9 @@ import math
 
 import numpy as np
 
-from companion import frames
-from companion.mission.model import Mission, Sensors
-from companion.state import VehicleState
+from quadmodel import frames
+from quadmodel.mission import Mission, Sensors
+from quadmodel.state import VehicleState
 from sim_bridge import px4_api
 
 # the seed sequence's second word: this module's streams, apart from NoisySensor's

@@ -3,10 +3,10 @@
 HIL_SENSOR (IMU as specific force and rates in body FRD, mag in gauss, baro in hPa),
 HIL_GPS (degE7, mm, cm/s), HIL_STATE_QUATERNION (truth, w-x-y-z), plus the estimator-like
 LOCAL_POSITION_NED / ATTITUDE_QUATERNION that carry the companion's control state at
-float32 precision (the same values as companion.wire).
+float32 precision (the same values as mavio.wire).
 
 Each message has two forms: `*_args` gives the arguments of its pymavlink class, for
-the lockstep server to pack straight to bytes (companion.mavfast, via `lockstep_batch`);
+the lockstep server to pack straight to bytes (mavio.mavfast, via `lockstep_batch`);
 the plain function builds the message object from those same arguments.
 
 These builders give the true values. The raw sensors' noise, bias and quantisation, for
@@ -28,10 +28,10 @@ from typing import Final
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # type: ignore[import-untyped]  # noqa: E402
 
-from companion import frames  # noqa: E402
-from companion.mavfast import codec_for  # noqa: E402
-from companion.state import VehicleState  # noqa: E402
-from companion.wire import StateFields, encode_state  # noqa: E402
+from mavio.mavfast import codec_for  # noqa: E402
+from mavio.wire import StateFields, encode_state  # noqa: E402
+from quadmodel import frames  # noqa: E402
+from quadmodel.state import VehicleState  # noqa: E402
 
 # Home of the local frame (PX4 SITL's default, Zürich) and the Earth field there (gauss, NED).
 HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0

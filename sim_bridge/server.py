@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from companion import loopprof
-from companion.link import TcpServerEndpoint, UdpEndpoint
-from companion.mission.model import Mission
-from companion.wire import decode_commands
+from mavio import loopprof
+from mavio.link import TcpServerEndpoint, UdpEndpoint
+from mavio.wire import decode_commands
+from quadmodel.mission import Mission
 from sim_bridge import px4_api
 from sim_bridge.control import MAV_CMD_MISSION_EPOCH, ControlPort  # noqa: F401 (re-exported)
 from sim_bridge.engine import SimEngine
@@ -241,7 +241,7 @@ class LockstepServer:
         self.prof: loopprof.LoopProfile | None = None
 
     def _profile(self, prof: loopprof.LoopProfile) -> None:
-        """APF_LOOP_PROFILE: time the loop's parts (companion.loopprof)."""
+        """APF_LOOP_PROFILE: time the loop's parts (mavio.loopprof)."""
         self.prof = prof
         if isinstance(self.link, UdpEndpoint) and not isinstance(self.link, TcpServerEndpoint):
             prof.endpoint(self.link)

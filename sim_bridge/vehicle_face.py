@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import math
 
-from companion import frames
-from companion.link import UdpEndpoint, mavlink
-from companion.state import VehicleState
+from mavio.link import UdpEndpoint, mavlink
+from quadmodel import frames
+from quadmodel.state import VehicleState
 from sim_bridge import px4_api
 from sim_bridge.px4_api import I16, I32, U32, sat, sat_int
 

@@ -36,44 +36,44 @@ def mission_variant(base: Path, old: str, new: str, name: str):
 # tests whose assertions bound wall-clock rates or durations: `make test` runs them alone,
 # after the parallel part, so that the suite's own second worker does not starve them
 REALTIME = (
-    "tests/test_link.py::test_real_time_mode_at_speed_1_keeps_its_deadlines",
-    "tests/test_lossy.py::test_compensated_takeoff_through_loss_and_jitter",
-    "tests/test_lossy.py::test_the_last_batch_is_repeated_in_real_time",
-    "tests/test_lossy.py::test_compensated_link_loss_enters_and_leaves_failsafe",
-    "tests/test_hardening.py::test_a_killed_mission_keeps_its_tlog_and_summary",
+    "tests/modes/test_link.py::test_real_time_mode_at_speed_1_keeps_its_deadlines",
+    "tests/modes/test_lossy.py::test_compensated_takeoff_through_loss_and_jitter",
+    "tests/modes/test_lossy.py::test_the_last_batch_is_repeated_in_real_time",
+    "tests/modes/test_lossy.py::test_compensated_link_loss_enters_and_leaves_failsafe",
+    "tests/modes/test_hardening.py::test_a_killed_mission_keeps_its_tlog_and_summary",
     # the fuzzer is paced in wall time against a lockstep flight: with the CPUs contended its flood
     # fills the socket buffers, real batches are lost, the 0.5 s failsafe flies and the run differs
-    "tests/test_hardening.py::test_fuzzed_datagrams_during_a_mission_change_nothing",
+    "tests/modes/test_hardening.py::test_fuzzed_datagrams_during_a_mission_change_nothing",
     # states must come strictly later: a batch repeated after sim-bridge's 0.2 s resend is not
-    "tests/test_px4_sitl_handshake.py::",
-    "tests/test_offboard.py::",
-    "tests/test_control_port.py::",
+    "tests/sim_bridge/test_px4_sitl_handshake.py::",
+    "tests/modes/test_offboard.py::",
+    "tests/sim_bridge/test_control_port.py::",
 )
 
 
 # Long scenarios (each a mission or more, 7–25 s on 2 cores) run by `make test-slow`, which CI runs
 # after `make sitl`, so that `make test` stays within 4 minutes; each has a quicker sibling there.
 SLOW = (
-    "tests/test_offboard.py::test_px4_offboard_sequence_on_the_vehicles_clock",  # 17 s, wall clock
-    "tests/test_hardening.py::test_fuzzed_datagrams_during_a_mission_change_nothing",  # 25 s, wall clock
-    "tests/test_cli.py::test_mission_run_passes_writes_json_and_plots",  # `make demo` flies it too
-    "tests/test_cli.py::test_compare_prints_the_four_variants_and_the_no_ftc_ratio",  # `make demo` too
-    "tests/test_batch.py::test_a_batch_with_motor_lag_and_sensor_noise_flies_like_single_runs",
-    "tests/test_bench.py::test_rotorpy_bench_runs_both_rotorpy_rows_once",
-    "tests/test_hardening.py::test_spoofed_actuators_from_a_foreign_address_are_ignored",
-    "tests/test_hardening.py::test_one_second_outage_enters_and_leaves_failsafe_without_collision",
-    "tests/test_campaign.py::test_dask_local_cluster_same_rows_and_lost_worker",
-    "tests/test_replay.py::test_report_of_a_run_directory",
-    "tests/test_replay.py::test_planner_replay_reports_clearance_and_collisions",
-    "tests/test_hil_sensors.py::test_the_batch_plant_touches_down_bit_for_bit_like_the_single_one",
-    "tests/test_guided.py::test_guided_sequence_waits_for_the_estimate_and_the_take_off",
-    "tests/test_guided.py::test_legacy_firmware_gets_request_data_stream",
-    "tests/test_guided.py::test_attitude_setpoints_set_thrust_as_thrust_first",
-    "tests/test_replay.py::test_a_changed_controller_is_caught_by_the_rerun",
-    "tests/test_replay.py::test_counts_equal_pymavlinks_own_read_of_the_file",
-    "tests/test_batch.py::test_batch_timings_are_labelled_the_batchs",
-    "tests/test_offboard.py::test_telemetry_loss_stops_the_setpoint_stream_and_says_so",  # wall clock
-    "tests/test_lossy.py::test_compensated_takeoff_through_loss_and_jitter",  # wall clock
+    "tests/modes/test_offboard.py::test_px4_offboard_sequence_on_the_vehicles_clock",  # 17 s, wall clock
+    "tests/modes/test_hardening.py::test_fuzzed_datagrams_during_a_mission_change_nothing",  # 25 s, wall clock
+    "tests/cli/test_cli.py::test_mission_run_passes_writes_json_and_plots",  # `make demo` flies it too
+    "tests/cli/test_cli.py::test_compare_prints_the_four_variants_and_the_no_ftc_ratio",  # `make demo` too
+    "tests/sim_bridge/test_batch.py::test_a_batch_with_motor_lag_and_sensor_noise_flies_like_single_runs",
+    "tests/project/test_bench.py::test_rotorpy_bench_runs_both_rotorpy_rows_once",
+    "tests/modes/test_hardening.py::test_spoofed_actuators_from_a_foreign_address_are_ignored",
+    "tests/modes/test_hardening.py::test_one_second_outage_enters_and_leaves_failsafe_without_collision",
+    "tests/campaign/test_campaign.py::test_dask_local_cluster_same_rows_and_lost_worker",
+    "tests/replay/test_replay.py::test_report_of_a_run_directory",
+    "tests/replay/test_replay.py::test_planner_replay_reports_clearance_and_collisions",
+    "tests/sim_bridge/test_hil_sensors.py::test_the_batch_plant_touches_down_bit_for_bit_like_the_single_one",
+    "tests/autopilot/test_guided.py::test_guided_sequence_waits_for_the_estimate_and_the_take_off",
+    "tests/autopilot/test_guided.py::test_legacy_firmware_gets_request_data_stream",
+    "tests/autopilot/test_guided.py::test_attitude_setpoints_set_thrust_as_thrust_first",
+    "tests/replay/test_replay.py::test_a_changed_controller_is_caught_by_the_rerun",
+    "tests/replay/test_replay.py::test_counts_equal_pymavlinks_own_read_of_the_file",
+    "tests/sim_bridge/test_batch.py::test_batch_timings_are_labelled_the_batchs",
+    "tests/modes/test_offboard.py::test_telemetry_loss_stops_the_setpoint_stream_and_says_so",  # wall clock
+    "tests/modes/test_lossy.py::test_compensated_takeoff_through_loss_and_jitter",  # wall clock
 )
 
 

@@ -25,7 +25,7 @@ from companion.autopilot.flight import FlightRecord, fly_mission
 from companion.autopilot.guided import ArduCopterGuided
 from companion.autopilot.orchestrate import AutopilotOptions
 from companion.autopilot.sih import estimate_path_metrics, sih_mission
-from companion.mission.model import Mission
+from quadmodel.mission import Mission
 
 # ArduCopter's own physics is not lockstep with the companion: it runs at --speedup × real
 # time whether the companion keeps up or not; at 5× the -O0 build and the companion kept up
@@ -197,7 +197,7 @@ def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=pri
     wall0 = time.monotonic()
     fl = _client(ms, opt, tlog, log)
     if opt.estimate:
-        from companion.estimation.live import LiveEstimator
+        from companion.autopilot.live_estimate import LiveEstimator
 
         fl.estimator = LiveEstimator(ms.vehicle, rate_hz=ESTIMATOR_RATE_HZ, motor_channels=motor_channels(ms.vehicle))
         fl.planner_uses_estimate = opt.planner_uses_estimate

@@ -18,8 +18,7 @@ own SIM_* models (copter.parm's defaults), so the EKF and pre-arm need nothing m
 
 from __future__ import annotations
 
-from companion.vehicle import VehicleParams
-from companion.wire import full_scale_thrust
+from quadmodel.vehicle import VehicleParams, full_scale_thrust
 
 # AP_Motors' MOT_THST_HOVER bounds (AP_MOTORS_THST_HOVER_MIN/MAX): outside, ArduCopter clamps it
 HOVER_RANGE = (0.125, 0.6875)
@@ -91,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     the mission is bad or ArduCopter cannot fly its vehicle."""
     import sys
 
-    from companion.mission.schema import ConfigError, load_mission
+    from quadmodel.schema import ConfigError, load_mission
 
     args = sys.argv[1:] if argv is None else argv
     if len(args) not in (1, 2):

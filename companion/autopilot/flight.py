@@ -21,16 +21,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from companion import frames
-from companion.adapter import TelemetryAdapter
-from companion.allocation import Allocator
-from companion.lift_margin import margin_limits
-from companion.link import UdpEndpoint, mavlink
-from companion.mission.model import Mission
-from companion.reference import ReferenceGenerator, Vec3
-from companion.tlog import TlogWriter
-from companion.vehicle import effectiveness_matrix
-from companion.wire import decode_state
+from companion.control.allocation import Allocator
+from companion.control.lift_margin import margin_limits
+from companion.control.reference import ReferenceGenerator, Vec3
+from mavio.adapter import TelemetryAdapter
+from mavio.link import UdpEndpoint, mavlink
+from mavio.tlog import TlogWriter
+from mavio.wire import decode_state
+from quadmodel import frames
+from quadmodel.mission import Mission
+from quadmodel.vehicle import effectiveness_matrix
 
 PX4_MAIN_OFFBOARD = 6
 PX4_MAIN_AUTO = 4
@@ -99,7 +99,7 @@ class FlightRecord:
 
 class OffboardPlanner:
     """The APF reference of an autopilot-flown mission, one step per new state (pure): its
-    limits from the live ρ̂ (companion.lift_margin: the balanced lift the motors have left
+    limits from the live ρ̂ (companion.control.lift_margin: the balanced lift the motors have left
     bounds the force, the tilt, the braking and the speeds) or from the nominal motors, the
     reference propagated over the vehicle-time step, and the step recorded. Every OFFBOARD
     and GUIDED client flies through it."""
@@ -248,7 +248,7 @@ class Px4Offboard:
         self.on_message: Callable[[object], None] | None = None  # every message from the autopilot
         # after each read, the vehicle time processed: a lockstep simulator paces itself to it (sim_bridge.control)
         self.on_clock: Callable[[float], None] | None = None
-        # the live effectiveness estimate (companion.estimation.live): fed every message, published
+        # the live effectiveness estimate (companion.autopilot.live_estimate): fed every message, published
         # at 10 Hz of vehicle time; with planner_uses_estimate its ρ̂ bounds the planner's force
         self.estimator = None
         self.planner_uses_estimate = True

@@ -30,12 +30,12 @@ import math
 import time
 from collections.abc import Callable
 
-from companion import frames
 from companion.autopilot.flight import FlightError, OffboardPlanner, Px4Offboard
-from companion.link import mavlink
-from companion.mission.model import Mission
-from companion.position import position_control
-from companion.wire import full_scale_thrust
+from companion.control.position import position_control
+from mavio.link import mavlink
+from quadmodel import frames
+from quadmodel.mission import Mission
+from quadmodel.vehicle import full_scale_thrust
 
 COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
                 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD",

@@ -45,13 +45,13 @@ from collections import deque
 from collections.abc import Callable
 from types import SimpleNamespace
 
-from companion import frames
-from companion.adapter import TelemetryAdapter
 from companion.autopilot.flight import STREAMS, FlightError, FlightRecord, OffboardPlanner, VehicleClock, arm_retrying
-from companion.link import UdpEndpoint, mavlink
-from companion.mission.model import Mission
-from companion.tlog import TlogWriter
-from companion.wire import decode_state
+from mavio.adapter import TelemetryAdapter
+from mavio.link import UdpEndpoint, mavlink
+from mavio.tlog import TlogWriter
+from mavio.wire import decode_state
+from quadmodel import frames
+from quadmodel.mission import Mission
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -69,7 +69,7 @@ TELEMETRY_RATES = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "position_velocity
                    mavlink.MAVLINK_MSG_ID_HOME_POSITION: "home",
                    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu"}  # fmt: skip
 STATE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
-# what companion.estimation.live.LiveEstimator reads (its motor outputs: the SERVO_OUTPUT_RAW it asks for)
+# what companion.autopilot.live_estimate.LiveEstimator reads (its motor outputs: the SERVO_OUTPUT_RAW it asks for)
 ESTIMATOR_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "SERVO_OUTPUT_RAW",
                       "EXTENDED_SYS_STATE")  # fmt: skip
 _ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in ESTIMATOR_MESSAGES}
@@ -157,7 +157,7 @@ class MavsdkPx4Offboard:
         # every raw message the intake decodes (intake "direct": only those subscribed, the state's and
         # the estimator's), on the caller's thread while it waits
         self.on_message: Callable[[object], None] | None = None
-        # the live effectiveness estimate (companion.estimation.live), as Px4Offboard's: fed every
+        # the live effectiveness estimate (companion.autopilot.live_estimate), as Px4Offboard's: fed every
         # message it reads, published at 10 Hz of vehicle time; with planner_uses_estimate its ρ̂
         # bounds the planner's force
         self.estimator = None

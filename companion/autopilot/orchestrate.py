@@ -22,11 +22,11 @@ import numpy as np
 
 from companion.autopilot import px4 as px4_sitl
 from companion.autopilot.flight import FlightError, FlightRecord, Px4Offboard, fly_mission
-from companion.link import mavlink
 from companion.mission.metrics import min_clearance_per_obstacle
-from companion.mission.model import Mission
 from companion.mission.udp_runner import stop
-from companion.wire import full_scale_thrust
+from mavio.link import mavlink
+from quadmodel.mission import Mission
+from quadmodel.vehicle import full_scale_thrust
 from sim_bridge.control import ControlClient
 
 # PX4's MPC_THR_HOVER range: a vehicle whose hover command falls outside it cannot be flown by PX4's
@@ -171,7 +171,7 @@ class Px4Session:
             self.flight.on_start = self.epoch
             self.flight.on_clock = self.epoch.clock
             if opt.estimate:
-                from companion.estimation.live import LiveEstimator
+                from companion.autopilot.live_estimate import LiveEstimator
 
                 self.flight.estimator = LiveEstimator(self.ms.vehicle, rate_hz=ESTIMATOR_RATE_HZ)
                 self.flight.planner_uses_estimate = opt.planner_uses_estimate
@@ -246,24 +246,6 @@ def fly_px4(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) ->
     m.update({"wall_time_s": round(time.monotonic() - wall0, 2), "mission_wall_s": round(mission_wall, 2),
               "mission_real_time_factor": rtf})  # fmt: skip
     return m, fl.rec
-
-
-def fly(mission_path: str, ms: Mission, opt: AutopilotOptions, log=print) -> tuple[dict, FlightRecord]:
-    """The mission flown by opt.autopilot: "px4" (PX4 SITL on sim-bridge, scored on the truth)
-    or "px4-sih" (PX4's own physics, scored on its estimate)."""
-    if opt.autopilot == "px4-sih":
-        from companion.autopilot.sih import fly_px4_sih
-
-        return fly_px4_sih(ms, opt, log)
-    if opt.autopilot == "ardupilot-sitl":  # ArduCopter's own physics, scored on its estimate
-        from companion.autopilot.ardupilot_mission import fly_ardupilot_sitl
-
-        return fly_ardupilot_sitl(ms, opt, log)
-    if opt.autopilot == "ardupilot":  # ArduCopter on sim-bridge's JSON physics, scored on the truth
-        from companion.autopilot.ardupilot_mission import fly_ardupilot
-
-        return fly_ardupilot(mission_path, ms, opt, log)
-    return fly_px4(mission_path, ms, opt, log)
 
 
 def truth_metrics(ms: Mission, truth_path: Path, rec: FlightRecord) -> dict:

@@ -20,8 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.autopilot.process import stop_group
-from companion.vehicle import VehicleParams, effectiveness_matrix, thrust_to_command
-from companion.wire import full_scale_thrust
+from quadmodel.vehicle import VehicleParams, effectiveness_matrix, full_scale_thrust, thrust_to_command
 
 MODELS = {"none_iris": 10016, "sihsim_quadx": 10040}
 ENV_DIR = "PX4_SITL_DIR"
@@ -269,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     params: dict[str, float] = dict(COMPANION_PARAMS)
     if a.mission:
-        from companion.mission.schema import ConfigError, load_mission
+        from quadmodel.schema import ConfigError, load_mission
 
         try:
             P = load_mission(a.mission).vehicle

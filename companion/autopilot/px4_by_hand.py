@@ -16,7 +16,7 @@ import time
 from companion.autopilot.flight import FlightRecord, Px4Offboard, fly_mission
 from companion.autopilot.orchestrate import ESTIMATOR_RATE_HZ, _latency
 from companion.autopilot.sih import estimate_path_metrics
-from companion.mission.model import Mission
+from quadmodel.mission import Mission
 
 
 def fly_px4_by_hand(ms: Mission, listen: tuple[str, int], tlog: str | None = None, log=print,
@@ -29,7 +29,7 @@ def fly_px4_by_hand(ms: Mission, listen: tuple[str, int], tlog: str | None = Non
     if signing_key is not None:
         fl.ep.setup_signing(signing_key)
     if estimate:
-        from companion.estimation.live import LiveEstimator
+        from companion.autopilot.live_estimate import LiveEstimator
 
         fl.estimator = LiveEstimator(ms.vehicle, rate_hz=ESTIMATOR_RATE_HZ)
     log("companion: PX4 in OFFBOARD: obstacles are virtual to it, figures from PX4's estimate, fault criteria "

@@ -29,9 +29,9 @@ from companion.autopilot.orchestrate import (
     estimate_metrics,
     path_metrics,
 )
-from companion.mission.model import Mission
-from sim_bridge.faults import DisturbanceSchedule, FaultSchedule
-from sim_bridge.world import World
+from quadmodel.faults import DisturbanceSchedule, FaultSchedule
+from quadmodel.mission import Mission
+from quadmodel.world import World
 
 # SIH is not lockstep: it runs at PX4_SIM_SPEED_FACTOR × real time whether the companion keeps
 # up or not. On a loaded 2-core machine (load 4) the setpoints reached PX4 24 ms after they were
@@ -79,7 +79,7 @@ def fly_px4_sih(ms: Mission, opt: AutopilotOptions, log=print) -> tuple[dict, Fl
     proc = None
     try:
         if opt.estimate:
-            from companion.estimation.live import LiveEstimator
+            from companion.autopilot.live_estimate import LiveEstimator
 
             fl.estimator = LiveEstimator(ms.vehicle, rate_hz=ESTIMATOR_RATE_HZ)
             fl.planner_uses_estimate = opt.planner_uses_estimate

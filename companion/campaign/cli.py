@@ -33,9 +33,9 @@ from companion.campaign.sweep import (
     resolve_base,
     scenario_toml,
 )
-from companion.mission.model import VARIANTS, Mission
-from companion.mission.runner import RunResult
-from companion.mission.schema import ConfigError, load_mission
+from companion.modes.record import RunResult
+from quadmodel.mission import VARIANTS, Mission
+from quadmodel.schema import ConfigError, load_mission
 
 ROWSPEC_HELP = (
     "re-fly one run of a campaign from its rows file alone: ROWS:RUN, e.g. out/campaigns/demo.csv:17 "
@@ -195,7 +195,7 @@ def cmd_campaign(a: argparse.Namespace) -> int:
         print(f"error: run {k} ({v}): {e}")
     print(f"rows written to {out}; summary to {summary_path}")
     if interrupted:
-        from companion import signals
+        from mavio import signals
 
         return signals.exit_code()
     return 1 if errors else 0

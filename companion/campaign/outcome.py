@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from companion.mission.metrics import compute_metrics, inside_cylinder
-from companion.mission.model import Criteria
-from companion.mission.runner import RunResult
+from companion.modes.record import RunResult
+from quadmodel.mission import Criteria
 
 SUCCESS_FINAL_Z1_M = 0.5  # success: no collision and a final |z1| below this
 CRITERIA = Criteria(no_collision=True, final_tracking_error_m=SUCCESS_FINAL_Z1_M)  # what a re-flight checks

@@ -1,7 +1,7 @@
 """Missions as plain data (dicts, tuples, numbers, strings) for shipping to worker processes.
 
 Pickling the dataclasses themselves is not an option: with the compiled fast path
-(companion/fastpath.py, mypyc) frozen dataclasses do not unpickle. Rebuilding through each
+(quadmodel/fastpath.py, mypyc) frozen dataclasses do not unpickle. Rebuilding through each
 class's constructor works for compiled and interpreted classes alike.
 """
 
@@ -12,7 +12,7 @@ import importlib
 from typing import Any
 
 _TAG = "__dataclass__"
-_PACKAGES = ("companion.", "sim_bridge.")  # the only classes from_plain will build
+_PACKAGES = ("quadmodel.", "mavio.", "companion.", "sim_bridge.")  # the only classes from_plain builds
 
 
 def to_plain(x: Any) -> Any:

@@ -23,8 +23,8 @@ from typing import Any
 from companion.campaign.outcome import COLUMNS, CRITERIA, LOG_COLUMNS_USED, campaign_row, format_value, parse_value
 from companion.campaign.plain import from_plain, to_plain
 from companion.campaign.sweep import Sweep, build_mission, draw_scenario
-from companion.mission.model import Mission
 from companion.mission.runner import run_mission
+from quadmodel.mission import Mission
 
 
 @dataclass(frozen=True)

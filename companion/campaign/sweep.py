@@ -32,11 +32,11 @@ from typing import Any
 
 import numpy as np
 
-from companion.apf import Obstacle
-from companion.mission.model import VARIANTS, Criteria, Mission
-from companion.mission.schema import ConfigError, _read_toml, integer, load_mission, num, string, vec
-from companion.target import Segment, TargetPath
-from sim_bridge.faults import DisturbanceSchedule, DisturbanceWindow, FaultSchedule, FaultWindow
+from quadmodel.faults import DisturbanceSchedule, DisturbanceWindow, FaultSchedule, FaultWindow
+from quadmodel.mission import VARIANTS, Criteria, Mission
+from quadmodel.schema import ConfigError, _read_toml, integer, load_mission, num, string, vec
+from quadmodel.target import Segment, TargetPath
+from quadmodel.world import Obstacle
 
 SCENARIO_VERSION = 1
 PLACE_TRIES = 50  # draws per obstacle before it is left out

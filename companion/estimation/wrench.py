@@ -30,24 +30,9 @@ import math
 from dataclasses import dataclass
 
 from companion.estimation.wrench_model import collective, thrust_axis, torque
-from companion.vehicle import VehicleParams, effectiveness_matrix, invert4
-from companion.xmath import anyof, both, clamp, either, fmin, negate, where, wherei
-
-
-@dataclass(frozen=True)
-class WrenchGains:
-    cutoff_hz: float = 15.0  # low-pass on v, ω and the applied thrusts before differentiating
-    q: float = 0.0003  # random-walk variance growth of ρ (1/s): how fast a fault is believed
-    r_init: float = 0.05  # initial measurement variance of one sample's ρ_i
-    r_alpha: float = 0.01  # learning rate of the measurement variance (per sample)
-    r_floor: float = 1e-4
-    min_thrust_frac: float = 0.15  # freeze while an applied thrust is below this × hover
-    min_height_m: float = 0.3  # and on the ground
-    fused_pull: float = 4.0  # 1/s: how hard the fused adaptive law is pulled to the estimate
-    jump_beta: float = 0.02  # running-mean rate of the innovations for step detection
-    jump_sigmas: float = 5.0  # how far beyond noise that mean must be …
-    jump_min: float = 0.08  # … and how large (a step worth reporting, not estimator noise)
-    holdoff_ticks: int = 10  # updates skipped after a freeze (ground, low thrust) ends
+from quadmodel.params import WrenchGains
+from quadmodel.vehicle import VehicleParams, effectiveness_matrix, invert4
+from quadmodel.xmath import anyof, both, clamp, either, fmin, negate, where, wherei
 
 
 @dataclass(slots=True)

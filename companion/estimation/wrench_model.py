@@ -3,10 +3,10 @@
     w = [u; τ] = L · diag(f) · ρ,   u = (m (a + g e3) + K v) · R e3,   τ = J ω̇ + ω × J ω
 
 with f the applied thrusts (the commands through the nominal first-order motor lag).
-companion/estimation/wrench.py fits ρ to it tick by tick, companion/estimation/passive.py
-over a recorded log (its arrays), companion/predictor.py integrated between measured
+companion/estimation/wrench.py fits ρ to it tick by tick, companion/replay/passive.py
+over a recorded log (its arrays), companion/estimation/predictor.py integrated between measured
 states. Pure and branch-free, so one source runs on floats (compiled, FAST_MODULES) and
-on numpy arrays (companion/arraymode.py's copy). Each function keeps the float operations
+on numpy arrays (quadmodel/arraymode.py's copy). Each function keeps the float operations
 in the order its callers had them, so their results are unchanged bit for bit.
 """
 

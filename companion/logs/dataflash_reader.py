@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from companion import frames
 from companion.logs.flightlog import (
     Boot,
     FlightLog,
@@ -31,6 +30,7 @@ from companion.logs.flightlog import (
     flights_from_events,
 )
 from companion.logs.tlog_reader import LogError
+from quadmodel import frames
 
 _EV_ARMED, _EV_DISARMED = 10, 11
 _WANTED = ["XKF1", "NKF1", "ATT", "IMU", "RCOU", "EV", "ARM", "MODE", "MSG", "PARM"]

@@ -1,7 +1,7 @@
 """A flight log as plain arrays, whatever file it came from (MAVLink tlog, PX4 ULog):
 what replay, the passive estimator, the planner check and the report read.
 
-Frames are the internal ones (world ENU, body FLU, SI units; companion.frames did the
+Frames are the internal ones (world ENU, body FLU, SI units; quadmodel.frames did the
 conversion at the reader); times are seconds from the log's first sample.
 """
 

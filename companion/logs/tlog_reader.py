@@ -25,8 +25,6 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import all as dialect  # noqa: E402
 
-from companion import frames  # noqa: E402
-from companion.adapter import StateAdapter, TelemetryAdapter  # noqa: E402
 from companion.logs.flightlog import (  # noqa: E402
     Boot,
     DamagedRegion,
@@ -37,8 +35,10 @@ from companion.logs.flightlog import (  # noqa: E402
     VehicleInfo,
     flights_from_events,
 )
-from companion.mavfast import codec_for  # noqa: E402
-from companion.wire import decode_state  # noqa: E402
+from mavio.adapter import StateAdapter, TelemetryAdapter  # noqa: E402
+from mavio.mavfast import codec_for  # noqa: E402
+from mavio.wire import decode_state  # noqa: E402
+from quadmodel import frames  # noqa: E402
 
 _crc = fastcrc.crc16.mcrf4xx
 V1, V2 = 0xFE, 0xFD

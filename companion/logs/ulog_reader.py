@@ -2,7 +2,7 @@
 (log messages, arming, navigation modes), for replay and the report.
 
 pyulog parses the file; this module only picks topics and puts them on one time base. Every
-state sample goes through companion.wire.decode_state, the one NED/FRD → ENU/FLU path, so a
+state sample goes through mavio.wire.decode_state, the one NED/FRD → ENU/FLU path, so a
 replayed ULog and a live MAVLink link give the same internal state for the same numbers.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 import pyulog
 
 from companion.logs.flightlog import FlightLog, MotorSeries, StateSeries, VehicleInfo
-from companion.wire import StateFields, decode_state
+from mavio.wire import StateFields, decode_state
 
 # vehicle_status.nav_state: values that have kept their meaning across PX4 releases.
 NAV_STATES: dict[int, str] = {

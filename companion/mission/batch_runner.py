@@ -1,8 +1,8 @@
 """The batch runner: N missions flown together, the whole closed loop — sensors, wire
 rounding, target, controller, plant — stepped as arrays over scenarios. Each stage is the
-single-run source executed over arrays (companion/arraymode.py); only event bookkeeping
+single-run source executed over arrays (quadmodel/arraymode.py); only event bookkeeping
 (trap flags, the fault monitor, collisions) is per scenario. Gives each mission's
-RunResult, the same as run_mission's for it (tests/test_batch.py), except the timings: one
+RunResult, the same as run_mission's for it (tests/sim_bridge/test_batch.py), except the timings: one
 controller update and one wall clock serve the whole batch, so each log's tick time is the
 batch's tick and `batch_scenarios` / `batch_wall_s` say so; compute_metrics reports them under
 "batch" (per batch) and not as the scenario's own. RunResult.wall_time_s is the batch's wall
@@ -16,9 +16,10 @@ from functools import partial
 
 import numpy as np
 
-from companion.fault_monitor import EventBook
-from companion.mission.model import Mission
-from companion.mission.runner import LOG_COLUMNS, RunLog, RunResult, collision_events, column_slices
+from companion.estimation.fault_monitor import EventBook
+from companion.mission.runner import collision_events
+from companion.modes.record import LOG_COLUMNS, RunLog, RunResult, column_slices
+from quadmodel.mission import Mission
 from sim_bridge.batch import BatchPlant, padded_obstacles
 
 LOG_BLOCK = 64  # ticks of log rows gathered before they are transposed into each scenario's log
@@ -62,7 +63,7 @@ def run_batch(
 
 
 def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | None) -> list[RunResult]:
-    from companion import arraymode
+    from quadmodel import arraymode
 
     A = arraymode.modules()
     ms0, n = mss[0], len(mss)
@@ -115,7 +116,7 @@ def _fly(mss: list[Mission], variant: str, progress, columns: tuple[str, ...] | 
             monitors.update(t, step.wrench)
             rho = faults.rho(t)
             sat = plant.step(f_cmd) if k < n_ticks - 1 else False
-            row = A.runner.log_row(t, truth, step, tgt, rho, f_cmd, plant.f, sat, tick_s, euler)
+            row = A.record.log_row(t, truth, step, tgt, rho, f_cmd, plant.f, sat, tick_s, euler)
             log_k = block[k % LOG_BLOCK]
             for c, j in enumerate(keep):
                 log_k[c] = row[j]
@@ -200,7 +201,7 @@ class _Monitors:
 
 
 class _BatchSensor:
-    """sim_bridge/sensors.py's NoisySensor over arrays, each scenario drawing from its own
+    """quadmodel/sensors.py's NoisySensor over arrays, each scenario drawing from its own
     seeded generator in the single run's block order."""
 
     def __init__(self, A, model, seeds: list[int], dt: float, n_draws: int) -> None:

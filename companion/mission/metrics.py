@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.mission.runner import RunResult
-from sim_bridge.dynamics import SOFT_TOUCHDOWN_MPS
+from companion.modes.record import RunResult
+from quadmodel.dynamics import SOFT_TOUCHDOWN_MPS
 
 CONVERGE_TOL = 0.05  # ρ̂ within this of ρ counts as converged
 

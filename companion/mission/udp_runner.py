@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.direct import run_direct
-from companion.frames import quat_to_euler
-from companion.mission.model import Mission
-from companion.mission.runner import SLICES, RunLog, RunResult, collision_events
-from sim_bridge.world import Collision
+from companion.mission.runner import collision_events
+from companion.modes.direct import run_direct
+from companion.modes.record import SLICES, RunLog, RunResult
+from quadmodel.frames import quat_to_euler
+from quadmodel.mission import Mission
+from quadmodel.world import Collision
 
 
 class LinkRunError(Exception):
@@ -83,12 +84,12 @@ def run_mission_udp(mission: Mission, variant: str = "improved", tlog_path: str 
     """signing_key: a key file; both ends sign and check every packet. proxy: UdpProxy
     arguments (loss, jitter, outage) to put a bad link between the two; during(proxy) is
     called in a thread while the mission flies (to inject traffic). latency_budget_s:
-    delay compensation (companion.predictor) in real time, with sim-bridge's playout."""
+    delay compensation (companion.estimation.predictor) in real time, with sim-bridge's playout."""
     if latency_budget_s is not None and speed is None:
         raise ValueError("a latency budget needs real-time mode (a speed)")
     key = None
     if signing_key is not None:
-        from companion.link import load_signing_key
+        from mavio.link import load_signing_key
 
         key = load_signing_key(signing_key)
     with tempfile.TemporaryDirectory(prefix="apf-ftc-") as tmp:

@@ -21,7 +21,7 @@ from conftest import free_port  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from companion.autopilot.ardupilot_vehicle import vehicle_params, write_parm  # noqa: E402
-from companion.mission.schema import load_mission  # noqa: E402
+from quadmodel.schema import load_mission  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "configs" / "missions" / "paper-ardupilot.toml"

@@ -11,7 +11,7 @@ import pytest
 
 from companion.autopilot import px4 as px4_sitl
 from companion.autopilot.orchestrate import AutopilotOptions, fly_px4
-from companion.mission.schema import load_mission
+from quadmodel.schema import load_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 PX4_MISSION = ROOT / "configs" / "missions" / "paper-px4.toml"

@@ -14,7 +14,7 @@ import pytest
 
 from companion.autopilot import px4 as px4_sitl
 from companion.autopilot.orchestrate import AutopilotOptions, Px4Session
-from companion.mission.schema import load_mission
+from quadmodel.schema import load_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 REALISTIC = ROOT / "configs" / "missions" / "paper-realistic.toml"

@@ -1,0 +1,127 @@
+"""The compiled fast path (quadmodel/fastpath.py): built by `make build`, the same
+trajectories as the interpreted sources bit for bit, and never a stale extension."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from companion.mission.runner import run_mission
+from quadmodel import fastpath
+from quadmodel.schema import load_mission
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "missions" / "paper.toml"
+
+_FLY = """
+import json, sys
+from dataclasses import replace
+from quadmodel import fastpath
+from companion.mission.runner import run_mission
+from quadmodel.schema import load_mission
+ms = replace(load_mission(sys.argv[1]), duration_s=8.0)
+r = run_mission(ms)
+cols = [c for c in ("p", "v", "euler", "rho_hat", "rho_w", "f_cmd") ]
+print(json.dumps({"mode": fastpath.activate(), "log": {c: r.log[c].tolist() for c in cols}}))
+"""
+
+
+def test_make_build_compiled_every_fast_module():
+    st = fastpath.status()
+    assert st["complete"], f"not compiled: {sorted(set(fastpath.FAST_MODULES) - set(st['compiled']))} (run make build)"
+    assert not st["stale"]
+    assert fastpath.activate() == "compiled"
+    for rel in fastpath.FAST_MODULES:
+        mod = importlib.import_module(fastpath.module_name(rel))
+        assert not mod.__file__.endswith(".py"), f"{rel} imported from its source"
+
+
+def test_compiled_and_interpreted_fly_the_same_mission_bit_for_bit():
+    """8 s of the paper mission (take-off, the fault at 5 s, the disturbance) in a child
+    process with APF_PURE=1 against this (compiled) process."""
+    env = dict(os.environ, APF_PURE="1")
+    out = subprocess.run([sys.executable, "-c", _FLY, str(PAPER)], env=env, capture_output=True, text=True,
+                         timeout=120, check=True)  # fmt: skip
+    pure = json.loads(out.stdout)
+    assert pure["mode"] == "interpreted"
+    r = run_mission(replace(load_mission(PAPER), duration_s=8.0))
+    for col, values in pure["log"].items():
+        a, b = np.asarray(values), r.log[col]
+        assert a.shape == b.shape
+        assert np.array_equal(a, b), f"{col}: max |Δ| {np.abs(a - b).max():.3g}"
+    assert r.log["p"][-1][2] > 5.0  # it flew
+
+
+def _fake_tree(tmp_path: Path) -> tuple[Path, tuple[str, ...]]:
+    mods = ("pkg/a.py", "pkg/b.py")
+    for rel in mods:
+        src = tmp_path / rel
+        src.parent.mkdir(parents=True, exist_ok=True)
+        src.write_text(f"X = {rel!r}\n")
+        ext = fastpath._extension_paths(rel, tmp_path)[0]
+        ext.write_bytes(b"\x7fELF not really")
+    stamp = tmp_path / fastpath.STAMP.relative_to(fastpath.ROOT)
+    stamp.parent.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps({"sources": {m: hashlib.sha256((tmp_path / m).read_bytes()).hexdigest()
+                                             for m in mods}}))  # fmt: skip
+    return tmp_path, mods
+
+
+def test_status_finds_an_edited_source_stale(tmp_path):
+    root, mods = _fake_tree(tmp_path)
+    assert fastpath.status(root, mods) == {"compiled": list(mods), "stale": [], "complete": True}
+    (root / "pkg/b.py").write_text("X = 'edited'\n")
+    assert fastpath.status(root, mods)["stale"] == ["pkg/b.py"]
+
+
+def test_status_finds_a_missing_extension_incomplete(tmp_path):
+    root, mods = _fake_tree(tmp_path)
+    fastpath._extension_paths("pkg/a.py", root)[0].unlink()
+    st = fastpath.status(root, mods)
+    assert st["compiled"] == ["pkg/b.py"] and not st["complete"]
+
+
+def test_a_process_with_a_stale_build_runs_the_sources_and_says_so(tmp_path):
+    """A stamp that does not match the sources (as after an edit) makes a new process
+    import the `.py` files, with one warning."""
+    data = json.loads(fastpath.STAMP.read_text())
+    data["sources"]["companion/control/ftc.py"] = "0" * 64
+    doctored = tmp_path / "stamp.json"
+    doctored.write_text(json.dumps(data))
+    code = "import companion.control.ftc as m, quadmodel.fastpath as f; print(f.activate(), m.__file__.endswith('.py'))"
+    env = dict(os.environ, **{fastpath.STAMP_ENV: str(doctored)})
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, env=env)
+    assert out.stdout.split() == ["interpreted", "(stale)", "True"]
+    assert "out of date" in out.stderr and "companion/control/ftc.py" in out.stderr
+
+
+def test_the_compiled_modules_load_from_any_working_directory(tmp_path):
+    """The console scripts run from wherever the user is, where the repository root is not
+    on sys.path: mypyc's shared library must still be found."""
+    code = "import quadmodel.fastpath as f, quadmodel.dynamics as m; print(f.activate(), m.__file__.endswith('.py'))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60,
+                         check=True)  # fmt: skip
+    assert out.stdout.split() == ["compiled", "False"], out.stderr
+
+
+def test_compiled_missions_pickle_through_their_constructors(tmp_path):
+    """mypyc's frozen dataclasses cannot unpickle by assigning fields; the fast path registers
+    constructor-based pickling, so process pools can ship missions (fresh process, compiled)."""
+    code = (
+        "import pickle, sys\n"
+        "from quadmodel import fastpath\n"
+        "from quadmodel.schema import load_mission\n"
+        "ms = load_mission(sys.argv[1])\n"
+        "print(fastpath.activate(), pickle.loads(pickle.dumps(ms)) == ms)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT / "configs" / "missions" / "paper-realistic.toml")],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert out.stdout.split() == ["compiled", "True"], out.stderr

@@ -12,7 +12,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "paper_udp_lockstep_rtf": ("≥", 30.0),  # × real time, UDP lockstep paper mission
     "campaign_batch_wall_s": ("≤", 60.0),  # s, 1,000 × 40 s on 2 workers (issue 6)
     "replay_vs_pymavlink": ("≥", 0.8),  # replay pipeline / pymavlink decoding every message (issue 4)
-    "replay_decode_vs_pymavlink": ("≥", 0.8),  # both decoding every message
+    "replay_decode_vs_pymavlink": ("≥", 2.0),  # both decoding every message (issue 16)
     "rotorpy_ratio": (">", 1.0),  # ours / rotorpy RTF, both flights within bench_rotorpy.ERROR_BOUND_M
     "rss_mb": ("≤", 120.0),  # MB peak RSS, companion run and sim-bridge
     "udp_lockstep_vs_sih": ("≥", 1.0),  # UDP lockstep paper mission / PX4 SIH, back to back (issue 18)

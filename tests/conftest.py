@@ -48,6 +48,7 @@ REALTIME = (
     "tests/test_px4_sitl_handshake.py::",
     "tests/test_offboard.py::",
     "tests/test_control_port.py::",
+    "tests/test_replay_realworld.py::test_decoding_every_message_is_at_least_twice_pymavlinks_rate",
 )
 
 
@@ -74,6 +75,7 @@ SLOW = (
     "tests/test_batch.py::test_batch_timings_are_labelled_the_batchs",
     "tests/test_offboard.py::test_telemetry_loss_stops_the_setpoint_stream_and_says_so",  # wall clock
     "tests/test_lossy.py::test_compensated_takeoff_through_loss_and_jitter",  # wall clock
+    "tests/test_replay_realworld.py::test_decoding_every_message_is_at_least_twice_pymavlinks_rate",  # 45-75 s
 )
 
 

@@ -230,3 +230,35 @@ def test_px4s_own_ulog_of_the_session_finds_motor_3_and_flags_no_other():
     assert [text.split()[1] for _, text in wr["fault_events"]] == ["3"]  # measured: one, at 26.37 s (PX4 time)
     for e in r.per_flight:
         assert e.weakest == 3 and abs(e.rho[2] - 0.6) < 0.1 and all(abs(e.rho[i] - 1.0) < 0.05 for i in (0, 1, 3))
+
+
+def test_decoding_every_message_is_at_least_twice_pymavlinks_rate():
+    """Issue 16: replay's reader at ≥ 2× pymavlink's rate, both decoding every message of the same real
+    tlogs (bench/bench_replay_decode.py's two readers). Pairs interleaved, the median ratio per log, so
+    that the machine's load weighs on both sides alike."""
+    import statistics
+    import time
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    import bench_replay_decode as bench
+
+    from companion.logs.tlog_reader import OK
+
+    for path in (ARDU_REAL, PX4_SESSION):
+        log = TlogFile(path)
+        known = sum(r[6] == OK for r in log.scan.records)  # records of an id the dialect defines
+        ratios = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            n_ref = bench.pymavlink_all(path)
+            t1 = time.perf_counter()
+            n_mine = bench.companion_all(path)
+            t2 = time.perf_counter()
+            ratios.append((n_mine / (t2 - t1)) / (n_ref / (t1 - t0)))
+        # the same messages: every record decoded where its id is known (pymavlink's UNKNOWN_n the rest)
+        print(
+            f"{path.name}: companion / pymavlink, both decoding every message: "
+            + ", ".join(f"×{x:.2f}" for x in ratios)
+        )
+        assert n_ref == len(log.scan.records) and n_mine == known, (path.name, n_ref, n_mine, known)
+        assert statistics.median(ratios) >= 2.0, (path.name, ratios)  # measured ×5.6-7.4 (load 2-5.8)

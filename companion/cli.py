@@ -431,6 +431,10 @@ def cmd_replay(a: argparse.Namespace) -> int:
     r = _replay(a, a.estimator)
     if r is None:
         return EXIT_USAGE
+    if a.flight is not None and not 1 <= a.flight <= len(r.log.flights):
+        print(f"companion: error: --flight {a.flight}: the log has {len(r.log.flights)} armed flight(s)",
+              file=sys.stderr)  # fmt: skip
+        return EXIT_USAGE
     from companion.replay.text import print_replay
 
     s = summary(r)
@@ -444,10 +448,6 @@ def cmd_replay(a: argparse.Namespace) -> int:
     if a.plots or a.report:
         from companion.replay.report import render_figures, write_report
 
-        if a.flight is not None and not 1 <= a.flight <= len(r.log.flights):
-            print(f"companion: error: --flight {a.flight}: the log has {len(r.log.flights)} armed flight(s)",
-                  file=sys.stderr)  # fmt: skip
-            return EXIT_USAGE
         d = report_data(r, flight=a.flight)
         if a.plots:
             out = Path(a.plots)

@@ -18,7 +18,7 @@ from companion.control.controller import Controller
 from companion.control.reference import ReferenceGenerator
 from companion.estimation.fault_monitor import EventBook
 from companion.estimation.wrench import WrenchEstimator
-from companion.logs.flightlog import FlightLog, StateSeries
+from companion.logs.flightlog import Boot, FlightLog, StateSeries
 from companion.logs.tlog_reader import LogError, TlogFile, dialect, read_tlog_all
 from companion.mission.metrics import estimate_convergence, surface_clearance
 from companion.modes.direct import sidecar_path
@@ -122,27 +122,47 @@ class WrenchReplay:
     rho: np.ndarray  # (N, 4)
     sd: np.ndarray  # (N, 4)
     events: list[tuple[float, str]]
+    notes: list[str] = field(default_factory=list)  # what was not booked as a fault, and why
 
 
-def wrench_along(state: StateSeries, motors, P) -> WrenchReplay:
+def wrench_along(state: StateSeries, motors, P, boots: tuple[Boot, ...] | list[Boot] = (),
+                 foreign: bool = False) -> WrenchReplay:  # fmt: skip
     """The live wrench estimator and fault monitor over a recorded flight (any vehicle
     with a known model): commands through the thrust curve and lag, then the same
-    update the companion runs each tick."""
+    update the companion runs each tick. Each boot starts a fresh estimator (a reboot
+    carries nothing over). On a foreign log (no record of this companion's session) every
+    motor reported at the same tick is the model or the telemetry not fitting there (a gap,
+    a thrust cut), not four faults: one note instead, and those motors' reports dropped
+    until they recover."""
     from companion.replay.passive import applied_thrusts
 
     t = state.t
     f_a = applied_thrusts(motors, t, P)
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.004
-    est = WrenchEstimator(P, dt)
-    book = EventBook()
-    rho, sd = [], []
+    starts = sorted(b.t_start for b in list(boots)[1:])
+    events: list[tuple[float, str]] = []
+    est, book = WrenchEstimator(P, dt), EventBook([])
+    rho, sd, notes, together = [], [], [], set()
     for k in range(len(t)):
+        if starts and t[k] >= starts[0]:
+            starts.pop(0)
+            est, book, together = WrenchEstimator(P, dt), EventBook([]), set()
         e = est.update(tuple(state.v[k]), tuple(state.q[k]), tuple(state.omega[k]), float(state.p[k, 2]),
                        list(f_a[k - 1] if k else f_a[0]))  # fmt: skip
         rho.append(e.rho)
         sd.append(e.sd)
-        book.faults(float(t[k]), e.rho, e.sd)
-    return WrenchReplay(t, np.array(rho), np.array(sd), book.events)
+        reports = book.faults(float(t[k]), e.rho, e.sd)
+        if foreign and sum(kind == "fault" for kind, _, _ in reports) == len(e.rho):
+            together = {i for _, i, _ in reports}
+            notes.append(f"{t[k]:.2f} s: every motor dropped together (to {min(e.rho):.2f}–{max(e.rho):.2f}): "
+                         "the vehicle model or the telemetry does not fit there, not a motor fault")  # fmt: skip
+            continue
+        for _, i, text in reports:
+            if i in together:
+                together.discard(i)
+                continue
+            events.append((float(t[k]), text))
+    return WrenchReplay(t, np.array(rho), np.array(sd), events, notes)
 
 
 def _find_mission(path: Path, mission_path: str | None) -> tuple[Mission | None, str, dict]:
@@ -446,8 +466,9 @@ def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, miss
             else:
                 per_flight += abs_fl
                 if np.isfinite(est.rho).any():
-                    wrench = wrench_along(log.state, log.motors, ms.vehicle)
+                    wrench = wrench_along(log.state, log.motors, ms.vehicle, log.boots, foreign=not truth)
                     notes.append(f"wrench estimator (online, as flown): {len(wrench.events)} fault event(s)")
+                    log.warnings += [f"wrench estimator at {n}" for n in wrench.notes]
                 else:
                     notes.append(f"wrench estimator not run: {abs_fl[0].why_empty}")
         elif ms is None:

@@ -262,3 +262,25 @@ def test_decoding_every_message_is_at_least_twice_pymavlinks_rate():
         )
         assert n_ref == len(log.scan.records) and n_mine == known, (path.name, n_ref, n_mine, known)
         assert statistics.median(ratios) >= 2.0, (path.name, ratios)  # measured ×5.6-7.4 (load 2-5.8)
+
+
+def test_a_flight_the_log_does_not_have_is_a_usage_error_with_or_without_figures(rebooted, tmp_path):
+    for extra in ((), ("--plots", str(tmp_path / "p"))):
+        out = _cli("replay", str(rebooted), "--flight", "9", "--quiet", *extra)
+        assert out.returncode == 2 and out.stdout == "", out.stdout
+        assert out.stderr.strip().splitlines() == ["companion: error: --flight 9: the log has 2 armed flight(s)"]
+
+
+def test_every_motor_dropping_at_once_on_a_foreign_log_is_a_mismatch_not_four_faults():
+    """A fault-free PX4 SITL flight with a mission whose model fits it in steady flight: at the
+    thrust cut before landing (a 44 ms telemetry gap, 6.52 s) the online estimate dips on all
+    four motors at once. That is one warning, no fault event (it was four events and two
+    recoveries); the same rule leaves a single motor's fault alone (motor 3, below)."""
+    r = replay(PX4_CLEAN, str(ROOT / "configs" / "missions" / "paper-realistic.toml"))
+    assert r.fit.fits and not r.truth and r.wrench is not None
+    assert r.wrench.events == []
+    (note,) = [w for w in r.log.warnings if "every motor dropped together" in w]
+    assert note.startswith("wrench estimator at 6.52 s")
+    one = replay(PX4_FAULT, str(PAPER_PX4))
+    assert one.wrench is not None and not one.wrench.notes
+    assert [text.split(" effectiveness")[0] for _, text in one.wrench.events if "recovered" not in text] == ["motor 3"]

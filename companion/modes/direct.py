@@ -101,229 +101,264 @@ def run_direct(
     flying for real keeps only the tlog, so its memory does not grow with the flight.
     latency_budget_s: stamp commands that far ahead and predict through the delay (the
     simulator must play them out; see companion.estimation.predictor); None: answer each state."""
-    ms = mission.variant(variant)
-    P, C = ms.vehicle, ms.controller
-    fs_cfg = failsafe or FailsafeConfig()
-    comp = _compensator(ms, latency_budget_s, fs_cfg)
-    link, out = _endpoints(ms, variant, sim, tlog_path, gcs, signing_key, comp)
-    ctrl = Controller(P, C, ms.obstacles)
-    adapter = StateAdapter()
-    # hot callables bound once (and, with APF_LOOP_PROFILE set, timed: mavio.loopprof)
-    update, feed, target_at = ctrl.update, adapter.feed, ms.target.at
-    dec_state, enc_commands, dec_commands = decode_state, encode_commands, decode_commands
-    prof = loopprof.for_process("companion")
-    if prof is not None:
-        prof.endpoint(link)
-        if out is not None:
-            prof.endpoint(out)
-        update, target_at = prof.wrap("control", update), prof.wrap("control", target_at)
-        feed, dec_state = prof.wrap("decode", feed), prof.wrap("decode", dec_state)
-        enc_commands, dec_commands = prof.wrap("encode", enc_commands), prof.wrap("book", dec_commands)
-    res = DirectResult()
-    heartbeat = mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
-    )
-    link.send(heartbeat)  # introduces us to the simulator
-    events = EventBook(res.events)
-    next_pub = 0
-    next_hb = HEARTBEAT_PERIOD_US
-    perf = time.perf_counter
-    t_wall0 = perf()
-    end_us = int(round(ms.duration_s * 1e6))
-    next_progress = 1_000_000
-    shown = 0
-    next_hello = perf() + HELLO_PERIOD_S
-    last_cmd = None
-    last_state_wall = perf()
-    failsafe_since: float | None = None
-    fs_base = 0
-    next_resend = 0.0
-    last_us = 0
-    lift = P.m * P.g  # the last hover lift Σ ρ̂_i f_i, for the failsafe
-    rho_last = [1.0, 1.0, 1.0, 1.0]
-    nonfinite = 0
-    last_batch: list = []  # with a latency budget: the last datagram of commands
-    recent: list = []  # … and the last commands sent (those not yet due ride along in the next)
-    sent: list = []
+    flight = DirectFlight(mission, variant, sim, tlog_path, gcs, state_timeout_s, progress, failsafe, signing_key,
+                          latency_budget_s, keep_rows)  # fmt: skip
+    return flight.run()
 
-    def book(st, step, target, f_cmd, tick_s: float, us: int) -> None:
+
+class DirectFlight:
+    """One direct-mode flight in its phases: set up (endpoints, controller, the hot
+    callables bound once), then per state received the controller tick and its booking,
+    and while no state comes the hello, the failsafe or the stop; closed in `run`."""
+
+    def __init__(self, mission: Mission, variant: str, sim: tuple[str, int], tlog_path: str | None,
+                 gcs: tuple[str, int] | None, state_timeout_s: float, progress, failsafe: FailsafeConfig | None,
+                 signing_key: bytes | None, latency_budget_s: float | None, keep_rows: bool) -> None:  # fmt: skip
+        self.ms = ms = mission.variant(variant)
+        self.P = ms.vehicle
+        self.fs_cfg = failsafe or FailsafeConfig()
+        self.comp = _compensator(ms, latency_budget_s, self.fs_cfg)
+        self.link, self.out = _endpoints(ms, variant, sim, tlog_path, gcs, signing_key, self.comp)
+        self.ctrl = Controller(self.P, ms.controller, ms.obstacles)
+        self.adapter = StateAdapter()
+        self.state_timeout_s, self.progress, self.keep_rows = state_timeout_s, progress, keep_rows
+        # hot callables bound once (and, with APF_LOOP_PROFILE set, timed: mavio.loopprof)
+        self.update, self.feed, self.target_at = self.ctrl.update, self.adapter.feed, ms.target.at
+        self.dec_state, self.enc_commands, self.dec_commands = decode_state, encode_commands, decode_commands
+        self.prof = loopprof.for_process("companion")
+        if self.prof is not None:
+            self._profiled(self.prof)
+        self.res = DirectResult()
+        self.heartbeat = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+        )
+        self.events = EventBook(self.res.events)
+        self.next_pub, self.next_hb = 0, HEARTBEAT_PERIOD_US
+        self.end_us = int(round(ms.duration_s * 1e6))
+        self.next_progress, self.shown = 1_000_000, 0
+        self.next_hello = self.last_state_wall = time.perf_counter()
+        self.last_cmd = None
+        self.failsafe_since: float | None = None
+        self.fs_base, self.next_resend, self.last_us = 0, 0.0, 0
+        self.lift = self.P.m * self.P.g  # the last hover lift Σ ρ̂_i f_i, for the failsafe
+        self.rho_last = [1.0, 1.0, 1.0, 1.0]
+        self.nonfinite = 0
+        self.last_batch: list = []  # with a latency budget: the last datagram of commands
+        self.recent: list = []  # … and the last commands sent (those not yet due ride along in the next)
+        self.sent: list = []
+
+    def _profiled(self, prof) -> None:
+        prof.endpoint(self.link)
+        if self.out is not None:
+            prof.endpoint(self.out)
+        self.update, self.target_at = prof.wrap("control", self.update), prof.wrap("control", self.target_at)
+        self.feed, self.dec_state = prof.wrap("decode", self.feed), prof.wrap("decode", self.dec_state)
+        self.enc_commands, self.dec_commands = prof.wrap("encode", self.enc_commands), prof.wrap("book",
+                                                                                                 self.dec_commands)
+        self.book = prof.wrap("book", self.book)  # type: ignore[method-assign]
+
+    def run(self) -> DirectResult:
+        """The loop: wait for state (no longer than the next thing due without it), answer
+        each new state, and on silence the hello, failsafe or stop. Keeps what was flown on
+        a signal; always closes the endpoints and writes the link's statistics."""
+        res, link, perf = self.res, self.link, time.perf_counter
+        t_wall0 = perf()
+        link.send(self.heartbeat)  # introduces us to the simulator
+        self.next_hello = perf() + HELLO_PERIOD_S
+        self.last_state_wall = perf()
+        try:
+            while True:
+                now = perf()
+                if not res.ticks:
+                    wait = self.next_hello - now
+                elif self.failsafe_since is None:
+                    wait = self.last_state_wall + self.fs_cfg.link_timeout_s - now
+                else:
+                    wait = self.next_resend - now
+                got = False
+                for msg in link.recv(max(wait, 0.0005)):
+                    fields = self.feed(msg)
+                    if fields is None:
+                        continue
+                    got = True
+                    if self.on_state(fields):
+                        return res
+                if not got:
+                    self.silent(perf())
+        except KeyboardInterrupt:  # SIGINT, or SIGTERM through mavio.signals: keep what was flown
+            res.interrupted = True
+            if self.out is not None:
+                self.out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "companion stopped by a signal"))
+            return res
+        finally:
+            res.wall_time_s = perf() - t_wall0
+            if self.prof is not None:
+                self.prof.stop(res.ticks)
+                self.prof.write()
+            res.reanchors = self.ctrl.ref.reanchor_count
+            _close(res, link, self.out, self.adapter, self.comp, self.nonfinite)
+
+    def on_state(self, fields) -> bool:
+        """One state from the simulator: a repeat gets our last answer again, a new one the
+        controller's (or, with a latency budget, the compensator's slots). → True at the end."""
+        res, link = self.res, self.link
+        if self.prof is not None and not res.ticks:
+            self.prof.start()  # the loop from the first state on (not the wait for sim-bridge)
+        self.last_state_wall = time.perf_counter()
+        if res.ticks and fields.time_usec == self.last_us:  # a repeated batch: our answer was lost
+            if self.comp is not None and self.last_batch:
+                link.send(*self.last_batch)
+            elif self.last_cmd is not None:
+                link.send_args(self.last_cmd)
+            return False
+        if self.failsafe_since is not None:
+            self._failsafe_cleared(fields.time_usec)
+        st = self.dec_state(fields)
+        us = self.last_us = fields.time_usec
+        if self.comp is not None:
+            self._compensated(st, us)
+            return self.finished(st, us)
+        target = self.target_at(st.t)
+        t0 = time.perf_counter()
+        step = self.update(st, target)
+        tick_s = time.perf_counter() - t0
+        u = self.enc_commands(self.guarded(step), self.P)
+        if us < self.end_us:
+            self.last_cmd = (_ACTUATORS, (us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
+            link.send_args(self.last_cmd)
+        self.book(st, step, target, self.dec_commands(u, self.P), tick_s, us)
+        return self.finished(st, us)
+
+    def _compensated(self, st, us: int) -> None:
+        """Latency budget: the compensator's slots up to us + D, in one datagram with the
+        earlier commands not yet due (one lost datagram costs nothing)."""
+        self.sent.clear()
+        self.comp.compensate(st, us, self.control)
+        if self.sent:
+            self.last_batch = [m for m in self.recent if m.time_usec > us] + self.sent
+            self.link.send(*self.last_batch)
+            self.recent = (self.recent + self.sent)[-REPEAT_COMMANDS:]
+
+    def _failsafe_cleared(self, time_usec: int) -> None:
+        text = f"failsafe cleared: state back after {self.last_state_wall - self.failsafe_since:.2f} s"
+        self.res.events.append((time_usec * 1e-6, text))
+        if self.out is not None:
+            self.out.send(_statustext(mavlink.MAV_SEVERITY_NOTICE, text))
+        self.failsafe_since = None
+
+    def book(self, st, step, target, f_cmd, tick_s: float, us: int) -> None:
         """After a controller tick: the log row, events, the 10 Hz estimate and heartbeat."""
-        nonlocal next_pub, next_hb
+        res, out = self.res, self.out
         res.ticks += 1
-        if keep_rows:
-            res.rows.append(log_row(st.t, None, step, target, ms.faults.rho(st.t), f_cmd, _ZERO4, False, tick_s))
-        trap = events.trap(st.t, step.ref.trapped)
+        if self.keep_rows:
+            res.rows.append(log_row(st.t, None, step, target, self.ms.faults.rho(st.t), f_cmd, _ZERO4, False, tick_s))
+        trap = self.events.trap(st.t, step.ref.trapped)
         if trap is not None and out is not None:
             text = "trap detected: climbing over" if step.ref.trapped else trap
             out.send(_statustext(mavlink.MAV_SEVERITY_WARNING if step.ref.trapped else 6, text))
-        for kind, _, text in events.faults(st.t, step.wrench.rho, step.wrench.sd):
+        for kind, _, text in self.events.faults(st.t, step.wrench.rho, step.wrench.sd):
             if out is not None:
                 sev = mavlink.MAV_SEVERITY_WARNING if kind == "fault" else mavlink.MAV_SEVERITY_NOTICE
                 out.send(_statustext(sev, text))
-        if out is not None and us >= next_pub:
-            next_pub += PUBLISH_PERIOD_US
-            boot_ms = us // 1000
-            # the published estimate is the wrench estimator's, with its confidence: RHO1..4,
-            # RHOSD1..4, DBAR1..4; one datagram for the lot (a GCS reads several messages per datagram)
-            values = (*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat)
-            pub = [(_NAMED_FLOAT, (boot_ms, name, v)) for name, v in zip(_PUBLISHED, values)]
-            # RHO_HAT: the estimate (4), its σ (4), D̄̂ (4), the ρ̂ the FTC uses (4)
-            pub.append((_FLOAT_ARRAY, (us, b"RHO_HAT", 1, [*values, *step.ftc.rho_hat, *_PAD42])))
-            out.send_args(*pub)
-        if out is not None and us >= next_hb:
-            next_hb += HEARTBEAT_PERIOD_US
-            out.send(heartbeat)
+        if out is not None and us >= self.next_pub:
+            self.next_pub += PUBLISH_PERIOD_US
+            self._publish(step, us)
+        if out is not None and us >= self.next_hb:
+            self.next_hb += HEARTBEAT_PERIOD_US
+            out.send(self.heartbeat)
 
-    if prof is not None:
-        book = prof.wrap("book", book)
+    def _publish(self, step, us: int) -> None:
+        """The published estimate is the wrench estimator's, with its confidence: RHO1..4,
+        RHOSD1..4, DBAR1..4; one datagram for the lot (a GCS reads several messages per datagram)."""
+        boot_ms = us // 1000
+        values = (*step.wrench.rho, *step.wrench.sd, *step.ftc.dbar_hat)
+        pub = [(_NAMED_FLOAT, (boot_ms, name, v)) for name, v in zip(_PUBLISHED, values)]
+        # RHO_HAT: the estimate (4), its σ (4), D̄̂ (4), the ρ̂ the FTC uses (4)
+        pub.append((_FLOAT_ARRAY, (us, b"RHO_HAT", 1, [*values, *step.ftc.rho_hat, *_PAD42])))
+        self.out.send_args(*pub)
 
-    def finished(st, us: int) -> bool:
+    def finished(self, st, us: int) -> bool:
         """After each state answered: progress about once a simulated second; True at the end."""
-        nonlocal next_progress, shown
-        if progress is not None and us >= next_progress:
-            next_progress += 1_000_000
-            progress(st.t, ms.duration_s, res.events[shown:])
-            shown = len(res.events)
-        if us >= end_us:
+        res = self.res
+        if self.progress is not None and us >= self.next_progress:
+            self.next_progress += 1_000_000
+            self.progress(st.t, self.ms.duration_s, res.events[self.shown :])
+            self.shown = len(res.events)
+        if us >= self.end_us:
             res.completed = True
             return True
         return False
 
-    def guarded(step) -> list[float]:
+    def guarded(self, step) -> list[float]:
         """The thrusts to send: NaN or inf never reaches the motors (the failsafe thrust
         goes instead); a finite command updates the failsafe's hover lift."""
-        nonlocal nonfinite, lift, rho_last
         f_out = step.f
         f0, f1, f2, f3 = f_out
         if not (-1e9 < f0 < 1e9 and -1e9 < f1 < 1e9 and -1e9 < f2 < 1e9 and -1e9 < f3 < 1e9):
-            nonfinite += 1
-            return failsafe_thrusts(lift, rho_last, P.f_max, 0.0, fs_cfg)
-        rho_last = r0, r1, r2, r3 = step.ftc.rho_hat
-        lift = r0 * f0 + r1 * f1 + r2 * f2 + r3 * f3
+            self.nonfinite += 1
+            return failsafe_thrusts(self.lift, self.rho_last, self.P.f_max, 0.0, self.fs_cfg)
+        self.rho_last = r0, r1, r2, r3 = step.ftc.rho_hat
+        self.lift = r0 * f0 + r1 * f1 + r2 * f2 + r3 * f3
         return f_out
 
-    def control(st, slot_us: int) -> list[float]:
+    def control(self, st, slot_us: int) -> list[float]:
         """Latency budget: one controller tick for the slot at slot_us, from the state
         predicted for then; the command joins the datagram being built."""
-        target = target_at(st.t)
-        t0 = perf()
-        step = update(st, target)
-        tick_s = perf() - t0
-        u = enc_commands(guarded(step), P)
-        if slot_us < end_us:
-            sent.append(mavlink.MAVLink_hil_actuator_controls_message(slot_us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
-        f_cmd = dec_commands(u, P)
-        book(st, step, target, f_cmd, tick_s, slot_us)
+        target = self.target_at(st.t)
+        t0 = time.perf_counter()
+        step = self.update(st, target)
+        tick_s = time.perf_counter() - t0
+        u = self.enc_commands(self.guarded(step), self.P)
+        if slot_us < self.end_us:
+            self.sent.append(mavlink.MAVLink_hil_actuator_controls_message(slot_us, u + _PAD12, MODE_ARMED,
+                                                                           FLAG_LOCKSTEP))  # fmt: skip
+        f_cmd = self.dec_commands(u, self.P)
+        self.book(st, step, target, f_cmd, tick_s, slot_us)
         return f_cmd
 
-    def silent(now: float) -> None:
+    def silent(self, now: float) -> None:
         """No state this wait: before the first, the hello again; after it, past the state
         timeout the companion stops, past the link timeout the failsafe (level, then down)."""
-        nonlocal next_hello, failsafe_since, fs_base, next_resend
-        lost = now - last_state_wall
-        if lost > state_timeout_s:
-            if out is not None:
-                out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
-            raise TimeoutError(f"no state from the simulator for {state_timeout_s:g} s")
-        if not res.ticks:  # no state yet: the hello may have been lost, say it again
-            if now >= next_hello:
-                link.send(heartbeat)
-                next_hello = now + HELLO_PERIOD_S
+        lost = now - self.last_state_wall
+        if lost > self.state_timeout_s:
+            if self.out is not None:
+                self.out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "failsafe: state lost, companion stops"))
+            raise TimeoutError(f"no state from the simulator for {self.state_timeout_s:g} s")
+        if not self.res.ticks:  # no state yet: the hello may have been lost, say it again
+            if now >= self.next_hello:
+                self.link.send(self.heartbeat)
+                self.next_hello = now + HELLO_PERIOD_S
             return
-        if lost <= fs_cfg.link_timeout_s:
+        if lost <= self.fs_cfg.link_timeout_s:
             return
-        if failsafe_since is None:
-            failsafe_since = now
-            if comp is not None:  # failsafe commands go after the whole schedule
-                fs_base = (comp.stamps[-1] if comp.stamps else last_us) + comp.interval_us
-            text = f"failsafe: no state for {fs_cfg.link_timeout_s:g} s, holding level, then descending"
-            res.events.append((last_us * 1e-6, text))
-            res.failsafes += 1
-            if out is not None:
-                out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, text))
-        if now >= next_resend and last_us < end_us:
-            # stamped with the last state's time: a lockstep simulator still waits for it;
-            # with a latency budget, after the whole schedule (due at once, and newer)
-            f_fs = failsafe_thrusts(lift, rho_last, P.f_max, now - failsafe_since, fs_cfg)
-            u_fs = encode_commands(f_fs, P)
-            stamp = last_us
-            if comp is not None:
-                stamp = fs_base + int((now - failsafe_since) * 1e6)
-                comp.record(stamp, decode_commands(u_fs, P))
-            link.send(mavlink.MAVLink_hil_actuator_controls_message(
-                stamp, u_fs + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))  # fmt: skip
-            next_resend = now + fs_cfg.resend_s
+        if self.failsafe_since is None:
+            self._failsafe_enter(now)
+        if now >= self.next_resend and self.last_us < self.end_us:
+            self._failsafe_send(now)
 
-    try:
-        while True:
-            now = perf()
-            if not res.ticks:
-                wait = next_hello - now
-            elif failsafe_since is None:
-                wait = last_state_wall + fs_cfg.link_timeout_s - now
-            else:
-                wait = next_resend - now
-            msgs = link.recv(max(wait, 0.0005))
-            got = False
-            for msg in msgs:
-                fields = feed(msg)
-                if fields is None:
-                    continue
-                if prof is not None and not res.ticks:
-                    prof.start()  # the loop from the first state on (not the wait for sim-bridge)
-                got = True
-                last_state_wall = perf()
-                if res.ticks and fields.time_usec == last_us:  # a repeated batch: our answer was lost
-                    if comp is not None and last_batch:
-                        link.send(*last_batch)
-                    elif last_cmd is not None:
-                        link.send_args(last_cmd)
-                    continue
-                if failsafe_since is not None:
-                    text = f"failsafe cleared: state back after {last_state_wall - failsafe_since:.2f} s"
-                    res.events.append((fields.time_usec * 1e-6, text))
-                    if out is not None:
-                        out.send(_statustext(mavlink.MAV_SEVERITY_NOTICE, text))
-                    failsafe_since = None
-                st = dec_state(fields)
-                if comp is not None:
-                    us = last_us = fields.time_usec
-                    sent.clear()
-                    comp.compensate(st, us, control)
-                    if sent:
-                        # the earlier commands not yet due ride along: one lost datagram costs nothing
-                        last_batch = [m for m in recent if m.time_usec > us] + sent
-                        link.send(*last_batch)
-                        recent = (recent + sent)[-REPEAT_COMMANDS:]
-                    if finished(st, us):
-                        return res
-                    continue
-                target = target_at(st.t)
-                t0 = perf()
-                step = update(st, target)
-                tick_s = perf() - t0
-                u = enc_commands(guarded(step), P)
-                us = last_us = fields.time_usec
-                if us < end_us:
-                    last_cmd = (_ACTUATORS, (us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
-                    link.send_args(last_cmd)
-                book(st, step, target, dec_commands(u, P), tick_s, us)
-                if finished(st, us):
-                    return res
-            if not got:
-                silent(perf())
-    except KeyboardInterrupt:  # SIGINT, or SIGTERM through mavio.signals: keep what was flown
-        res.interrupted = True
-        if out is not None:
-            out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, "companion stopped by a signal"))
-        return res
-    finally:
-        res.wall_time_s = perf() - t_wall0
-        if prof is not None:
-            prof.stop(res.ticks)
-            prof.write()
-        res.reanchors = ctrl.ref.reanchor_count
-        _close(res, link, out, adapter, comp, nonfinite)
+    def _failsafe_enter(self, now: float) -> None:
+        self.failsafe_since = now
+        comp = self.comp
+        if comp is not None:  # failsafe commands go after the whole schedule
+            self.fs_base = (comp.stamps[-1] if comp.stamps else self.last_us) + comp.interval_us
+        text = f"failsafe: no state for {self.fs_cfg.link_timeout_s:g} s, holding level, then descending"
+        self.res.events.append((self.last_us * 1e-6, text))
+        self.res.failsafes += 1
+        if self.out is not None:
+            self.out.send(_statustext(mavlink.MAV_SEVERITY_CRITICAL, text))
+
+    def _failsafe_send(self, now: float) -> None:
+        """Stamped with the last state's time: a lockstep simulator still waits for it; with
+        a latency budget, after the whole schedule (due at once, and newer)."""
+        P = self.P
+        f_fs = failsafe_thrusts(self.lift, self.rho_last, P.f_max, now - self.failsafe_since, self.fs_cfg)
+        u_fs = encode_commands(f_fs, P)
+        stamp = self.last_us
+        if self.comp is not None:
+            stamp = self.fs_base + int((now - self.failsafe_since) * 1e6)
+            self.comp.record(stamp, decode_commands(u_fs, P))
+        self.link.send(mavlink.MAVLink_hil_actuator_controls_message(stamp, u_fs + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
+        self.next_resend = now + self.fs_cfg.resend_s
 
 
 def _compensator(ms: Mission, latency_budget_s: float | None, fs_cfg: FailsafeConfig) -> DelayCompensator | None:

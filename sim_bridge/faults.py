@@ -56,6 +56,11 @@ class DisturbanceSchedule:
     windows: tuple[DisturbanceWindow, ...] = ()
 
     def at(self, t: float) -> Disturbance:
+        for w in self.windows:  # most of a flight is outside every window: nothing to build
+            if anyof(both(w.start_s <= t, t < w.end_s)):
+                break
+        else:
+            return NO_DISTURBANCE
         hit = False
         acc = {"paper": [0.0] * 4, "force": [0.0] * 3, "torque": [0.0] * 3}
         for w in self.windows:

@@ -46,13 +46,18 @@ def paper_run():
     return run_mission(replace(ms, duration_s=8.0))
 
 
-def test_rho_hat_stays_in_projection_bounds(paper_run):
-    rho_min = paper_run.mission.controller.ftc.rho_min
-    rh = paper_run.log["rho_hat"]
-    assert rh.shape[1] == 4 and rh.shape[0] > 1000
-    assert np.all(np.isfinite(rh))
-    assert rh.min() >= rho_min
-    assert rh.max() <= 1.0
+def test_rho_hat_approaches_rho_from_above_far_off_the_projection_floor(paper_run):
+    """ftc.py projects ρ̂ onto [ρ_min, 1], so that range on a flight holds by construction.
+    What the law itself does here: before the fault the upper projection engages (5–6 % of
+    the ticks sit on 1); after it ρ̂ comes down toward ρ without passing it (closest 0.124
+    above ρ, motor 4, by 8 s) and stays far above the floor ρ_min = 0.1 (lowest 0.624)."""
+    log = paper_run.log
+    t, rh, rho = log["t"], log["rho_hat"], log["rho"]
+    assert rh.shape == (2001, 4) and np.all(np.isfinite(rh))
+    assert (rh[t < 5.0] == 1.0).any(axis=0).all()
+    after = t > 5.0
+    assert (rh[after] - rho[after]).min() > 0.0  # 0.124: no overshoot past the true ρ
+    assert rh.min() > 0.55  # 0.624 (ρ_min = 0.1)
 
 
 def test_rho_hat_reacts_to_the_fault(paper_run):
@@ -61,8 +66,11 @@ def test_rho_hat_reacts_to_the_fault(paper_run):
     assert np.all(rho[t < 5.0] == 1.0) and np.allclose(rho[t > 5.1], [0.7, 0.5, 0.8, 0.5])
     # before the fault the estimate stays at 1; after it the weakest motors (2, 4) are found
     assert np.all(rh[t < 4.9] > 0.99)
-    assert rh[-1, 1] < 0.9 and rh[-1, 3] < 0.9
-    assert np.all(np.isfinite(log["f_cmd"])) and np.all(log["f_cmd"] >= 0.0)
+    assert rh[-1, 1] < 0.7 and rh[-1, 3] < 0.7  # 0.656 and 0.624 at 8 s (ρ = 0.5)
+    # f ≥ 0 is the allocator's clip; what the flight shows is that after the take-off
+    # (motors 2 and 3 touch 0 N before 0.5 s) no motor is driven to that floor: 0.739 N
+    f = log["f_cmd"]
+    assert np.all(np.isfinite(f)) and f[t > 0.5].min() > 0.6
 
 
 # --- (b) finite, bounded thrusts for any finite state -------------------------------------
@@ -73,11 +81,11 @@ height = st.floats(min_value=0.0, max_value=50.0)
 huge = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
 
 
-def _check_thrusts(f, f_max):
-    assert len(f) == 4
-    for fi in f:
-        assert math.isfinite(fi)
-        assert 0.0 <= fi <= f_max
+def _check_thrusts(f):
+    """Finite thrusts for any finite input. Their range [0, f_max] is the allocator's final
+    clip (and the lag lead's), so it holds by construction and is not asserted here; the
+    allocator's limits and priorities are test_allocation's."""
+    assert len(f) == 4 and all(math.isfinite(fi) for fi in f)
 
 
 @SETTINGS
@@ -92,10 +100,11 @@ def test_ftc_thrusts_finite_and_bounded(eta, omega, eta_d, params, ticks):
     ftc = AdaptiveFTC(params, L, FTCGains(), 1.0 / 250.0)
     for k in range(ticks):
         out = ftc.update(k / 250.0, eta, omega, eta_d)
-        _check_thrusts(out.f, params.f_max)
+        _check_thrusts(out.f)
         assert all(math.isfinite(v) for v in out.z4 + out.z5 + out.e)
-        assert all(0.1 <= r <= 1.0 for r in out.rho_hat)
-        assert all(0.0 <= d <= 0.5 for d in out.dbar_hat)
+        # (their ranges [ρ_min, 1] and [0, D̄_max] are the projection's clamp: see
+        # test_projection_puts_the_estimates_on_its_bounds)
+        assert all(math.isfinite(v) for v in out.rho_hat + out.dbar_hat)
 
 
 @SETTINGS
@@ -109,7 +118,7 @@ def test_ftc_extreme_finite_inputs_give_no_nan(eta, omega, eta_d, params):
     ftc = AdaptiveFTC(params, L, FTCGains(), 1.0 / 250.0)
     for k in range(3):
         out = ftc.update(k / 250.0, eta, omega, eta_d)
-        _check_thrusts(out.f, params.f_max)
+        _check_thrusts(out.f)
         assert all(math.isfinite(r) for r in out.rho_hat + out.dbar_hat)
 
 
@@ -119,7 +128,7 @@ def test_ftc_all_extreme_corners(v):
         ftc = AdaptiveFTC(params, L, FTCGains(), 1.0 / 250.0)
         for k in range(3):
             out = ftc.update(k / 250.0, (v,) * 4, (v,) * 4, (-v,) * 4)
-            _check_thrusts(out.f, params.f_max)
+            _check_thrusts(out.f)
 
 
 @st.composite
@@ -153,7 +162,7 @@ def test_controller_update_finite_and_bounded(p, v, q, w, tp, tv, heading, param
     target = TargetState(tp, tv, (0.0, 0.0, 0.0))
     for k in range(3):
         step = ctrl.update(replace(s, t=k / 250.0), target)
-        _check_thrusts(step.f, params.f_max)
+        _check_thrusts(step.f)
         assert all(math.isfinite(c) for c in step.ref.p_d + step.att.Omega)
         assert math.isfinite(step.att.phi_d) and math.isfinite(step.att.theta_d)
 
@@ -168,8 +177,24 @@ def test_controller_update_finite_and_bounded(p, v, q, w, tp, tv, heading, param
 def test_controller_update_unsaturated_paper_vehicle(p, v, q, w):
     ctrl = Controller(PAPER, ControllerConfig(), PAPER_OBSTACLES)
     step = ctrl.update(VehicleState(0.0, p, v, q, w), TargetState((0.0, 0.0, 9.0), (0.0, 0.5, 0.0), (0, 0, 0)))
-    for fi in step.f:
-        assert math.isfinite(fi) and fi >= 0.0
+    _check_thrusts(step.f)
+
+
+def test_projection_puts_the_estimates_on_its_bounds():
+    """The projection, exercised: with γ1 = γ2 = 1e4 one tick's raw update leaves [ρ_min, 1]
+    on every motor (two each way) and passes D̄_max on every channel. The code's ρ̂ and D̄̂ are
+    the SPEC transcription's clipped values, each on its bound (a missing or misplaced
+    projection fails here)."""
+    G = FTCGains(k3=(2.0, 3.0, 3.0, 2.0), k4=(3.0, 5.0, 5.0, 3.0), gamma1=(1e4,) * 4, gamma2=(1e4,) * 4)
+    dt, eta_d, omega = 1.0 / 250.0, (5.0, 0.0, 0.0, 0.0), (0.1, 0.2, -0.1, 0.05)
+    eta = (5.05, 0.02, -0.02, 0.01)
+    _, _, _, rho_ref, dbar_ref = _spec_tick(PAPER, G, eta, omega, eta_d, [0.6] * 4, [0.2] * 4, dt)
+    ftc = AdaptiveFTC(PAPER, L, G, dt)
+    ftc.rho_hat, ftc.dbar_hat = [0.6] * 4, [0.2] * 4
+    out = ftc.update(0.0, eta, omega, eta_d)
+    assert not out.alloc.saturated
+    assert out.rho_hat == list(rho_ref) == [G.rho_min, 1.0, 1.0, G.rho_min]
+    assert out.dbar_hat == list(dbar_ref) == [G.dbar_max] * 4
 
 
 # --- helpers of the FTC ------------------------------------------------------------------

@@ -91,10 +91,12 @@ def test_relative_estimate_after_a_recorded_fault_reads_the_weak_motor(session):
     e = r.relative
     after = (e.t > 13.0) & np.all(np.isfinite(e.rho), axis=1)
     assert after.sum() > 1000
-    assert np.nanmax(np.abs(e.rho[after, 2] - 0.6)) < 0.1
-    assert np.nanmax(np.abs(e.rho[after][:, [0, 1, 3]] - 1.0)) < 0.1
+    # measured (lockstep: every run the same): 4.9e-3 from 0.6 on motor 3, 1.2e-2 from 1 on the
+    # others, lowest 0.9907 before the fault; the bounds leave 2–3×
+    assert np.nanmax(np.abs(e.rho[after, 2] - 0.6)) < 0.015
+    assert np.nanmax(np.abs(e.rho[after][:, [0, 1, 3]] - 1.0)) < 0.03
     before = (e.t > 3.0) & (e.t < 10.0) & np.all(np.isfinite(e.rho), axis=1)
-    assert np.nanmin(e.rho[before]) > 0.9
+    assert np.nanmin(e.rho[before]) > 0.98
 
 
 def test_cli_replays_the_real_log_with_warnings_and_exit_0(tmp_path):
@@ -117,7 +119,11 @@ def test_px4_ulog_replays_with_the_same_outputs(tmp_path):
 
     s = json.loads((tmp_path / "u.json").read_text())
     assert s["format"] == "ulog" and s["vehicle"]["autopilot"] == "PX4" and s["vehicle"]["type"] == "quadrotor"
-    assert s["estimate"]["mode"] == "relative" and all(0.0 <= x <= 1.0 for x in s["estimate"]["median_last_third"])
+    # the relative estimate is min/median per sample, in (0, 1] by construction; on this healthy
+    # SITL take-off every motor's is within 1 % of the strongest (0.9966–0.9999) and none is
+    # singled out as the weakest
+    est = s["estimate"]
+    assert est["mode"] == "relative" and min(est["median_last_third"]) > 0.99 and est["weakest_motor"] is None
 
 
 # --- a simulated fault, recorded and replayed ------------------------------------------
@@ -141,16 +147,18 @@ def test_passive_estimator_alone_finds_the_weak_motor_within_3_s(session):
     assert after.sum() > 4000
     err3 = np.abs(e.rho[after, 2] - 0.6)
     err_other = np.abs(e.rho[after][:, [0, 1, 3]] - 1.0)
-    assert np.nanmax(err3) < 0.1 and np.nanmax(err_other) < 0.1, (np.nanmax(err3), np.nanmax(err_other))
+    # measured: 5.8e-3 (motor 3), 9.6e-3 (the others), 5.3e-3 before the fault; 2.5–3× margin
+    assert np.nanmax(err3) < 0.015 and np.nanmax(err_other) < 0.025, (np.nanmax(err3), np.nanmax(err_other))
     before = (e.t > 3.0) & (e.t < 10.0)  # flying, healthy
-    assert np.nanmax(np.abs(e.rho[before] - 1.0)) < 0.1
+    assert np.nanmax(np.abs(e.rho[before] - 1.0)) < 0.015
     assert r.relative.weakest() == 2  # motor 3 (0-based 2) is the weakest in relative mode
     assert summary(r)["relative"]["weakest_motor"] == 3
     # the online wrench estimator over the same recording: the fault event and its ρ
     wr = summary(r)["wrench"]
     ((t_ev, text),) = wr["fault_events"]
     assert 10.0 < t_ev < 10.5 and text.startswith("motor 3 effectiveness 0.6")
-    assert abs(wr["final"][2] - 0.6) < 0.05 and wr["estimate_convergence"][0]["settle_s"] < 2.0
+    # measured: final 0.604, settled within 0.05 of ρ 0.132 s after the onset; 3× margin
+    assert abs(wr["final"][2] - 0.6) < 0.012 and wr["estimate_convergence"][0]["settle_s"] < 0.4
 
 
 def test_rerun_reproduces_the_sessions_commands_and_rho_hat_bit_for_bit(session):

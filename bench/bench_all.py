@@ -302,7 +302,7 @@ def _px4(ctx: Context) -> list[Row]:
     ratio = ls["rtf"] / sih["rtf"]
     rows = [Row("px4_sih_rtf", "PX4 SIH (sihsim_quadx, speed factor 40)", "×", sih["rtf"], extra=sih),
             at_least("px4_lockstep_mission_rtf", "paper-px4 mission, PX4 + sim-bridge + companion", "×",
-                     [ls["rtf"]], 4.0, note=f"CPU per wall s: {share}", extra=ls),
+                     [ls["rtf"]], limit("px4_lockstep_mission_rtf"), note=f"CPU per wall s: {share}", extra=ls),
             Row("px4_lockstep_vs_sih", "  PX4 lockstep mission / PX4 SIH", "", ratio,
                 target=target_text("px4_lockstep_vs_sih"), ratio=ratio / limit("px4_lockstep_vs_sih"),
                 passed=ratio >= limit("px4_lockstep_vs_sih"), note="same run, back to back")]  # fmt: skip

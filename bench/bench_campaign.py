@@ -18,6 +18,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from targets import text  # noqa: E402  (every target's one source)
+
 from companion.campaign.outcome import COLUMNS  # noqa: E402
 from companion.campaign.runner import batch_executor, pool_executor, run_campaign, specs_for  # noqa: E402
 from companion.campaign.sweep import load_sweep  # noqa: E402
@@ -59,7 +61,7 @@ def main() -> None:
     wb, rows_b = fly(specs, batch_executor(a.batch, a.workers), f"batch of {a.batch}")
     if a.batch_only:
         print(f"{a.runs} runs × 40 s (improved), {a.workers} workers, batches of {a.batch}: {wb:.1f} s wall "
-              f"({a.runs * 40.0 / wb:.0f}× real time; target ≤ 60 s for 1,000); successes: "
+              f"({a.runs * 40.0 / wb:.0f}× real time; target {text('campaign_batch_wall_s')} s for 1,000); successes: "
               f"{sum(r['success'] for r in rows_b)}/{a.runs}")  # fmt: skip
         return
     wo, rows_o = fly(specs, pool_executor(a.workers), "one by one")
@@ -67,7 +69,8 @@ def main() -> None:
     same = row_key(rows_b) == row_key(rows_o)
     ok = sum(r["success"] for r in rows_o)
     print(f"{a.runs} runs × 40 s (improved), {a.workers} workers:")
-    print(f"  batch simulator   {wb:7.1f} s wall  ({a.runs * 40.0 / wb:6.0f}× real time; target ≤ 60 s for 1,000)")
+    print(f"  batch simulator   {wb:7.1f} s wall  ({a.runs * 40.0 / wb:6.0f}× real time; "
+          f"target {text('campaign_batch_wall_s')} s for 1,000)")
     print(f"  one by one        {wo:7.1f} s wall  ({a.runs * 40.0 / wo:6.0f}× real time)")
     print(f"  one-by-one / batch wall: {wo / wb:.2f}   same rows: {same}   successes: {ok}/{a.runs}")
     if a.json:

@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from targets import limit, text
+
 import companion.link as link
 from companion.mission.schema import load_mission
 from companion.mission.udp_runner import run_mission_udp
@@ -75,7 +77,8 @@ def main() -> None:
     rtf = statistics.median(rtfs)
     med = {k: statistics.median(s[k] for s in splits) for k in splits[0]}
     print(f"UDP lockstep paper mission: {rtf:.1f}× real time in flight (median of {a.repeats}; "
-          f"{min(rtfs):.1f}–{max(rtfs):.1f}×), target ≥ 30×, ratio {rtf / 30:.2f}")  # fmt: skip
+          f"{min(rtfs):.1f}–{max(rtfs):.1f}×), target {text('paper_udp_lockstep_rtf')}×, "
+          f"ratio {rtf / limit('paper_udp_lockstep_rtf'):.2f}")  # fmt: skip
     print(f"  end to end, with sim-bridge's start-up and truth log: {statistics.median(e2e):.1f}× "
           f"({min(e2e):.1f}–{max(e2e):.1f}×)")  # fmt: skip
     print("per control interval (median µs):")

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from pymavlink import mavutil
+from targets import text
 
 from companion.replay import replay
 
@@ -57,7 +58,7 @@ def main() -> None:
     print(f"{a.log.name}: {n_raw} valid messages (pymavlink), {n} (replay)")
     print(f"  pymavlink raw read   {mr:10.0f} msg/s (median of {a.repeats})")
     print(f"  companion replay     {mp:10.0f} msg/s (median of {a.repeats}; whole pipeline)")
-    print(f"  ratio {mp / mr:.2f} (target ≥ 0.80)")
+    print(f"  ratio {mp / mr:.2f} (target {text('replay_vs_pymavlink')})")
     if a.json:
         Path(a.json).write_text(json.dumps({"raw_msgs_per_s": mr, "replay_msgs_per_s": mp, "ratio": mp / mr}) + "\n")
 

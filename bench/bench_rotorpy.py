@@ -46,6 +46,8 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from targets import met
+
 from companion.controller import Controller, ControllerConfig
 from companion.frames import frd_to_flu
 from companion.mission.schema import load_mission
@@ -312,7 +314,8 @@ def measure(rates=RATES_HZ, duration_s: float = DURATION_S, repeats: int = 3, si
                 key = "ratio" if other == "rotorpy" else "ratio_rk4"
                 row[key] = row["ours"]["rtf"] / row[other]["rtf"]
                 # a speed-up counts only where both flights fly the task
-                row[f"passes{key.removeprefix('ratio')}"] = (row[key] > 1.0 and flies_the_task(row["ours"])
+                row[f"passes{key.removeprefix('ratio')}"] = (met("rotorpy_ratio", row[key])
+                                                              and flies_the_task(row["ours"])
                                                               and flies_the_task(row[other]))  # fmt: skip
         out[f"{rate:g}"] = row
     return out

@@ -17,6 +17,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "rss_mb": ("≤", 120.0),  # MB peak RSS, companion run and sim-bridge
     "udp_lockstep_vs_sih": ("≥", 1.0),  # UDP lockstep paper mission / PX4 SIH, back to back (issue 18)
     "px4_lockstep_vs_sih": ("≥", 0.5),  # PX4-in-the-loop lockstep mission / PX4 SIH, same run (issue 18)
+    "px4_lockstep_mission_rtf": ("≥", 4.0),  # × real time, paper-px4 mission (PX4 + sim-bridge + companion)
 }
 
 

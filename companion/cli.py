@@ -376,6 +376,33 @@ def print_verdicts(results: dict[str, dict[str, Any]], shown: int = 3) -> None:
             what = "; ".join(f"{c['check']} ({c['value']})" for c in failed[:shown])
             more = f"; +{len(failed) - shown} more" if len(failed) > shown else ""
             print(f"  {v.ljust(width)}  FAIL  {len(failed)} of {n}: {what}{more}")
+    print_what_each_buys(results)
+
+
+# the variant that lacks a part of the design → that part, for "what each part buys"
+_PARTS = (("no-ftc", "the fault-tolerant controller"), ("traditional", "the height factor (over Khatib's field)"),
+          ("literal-height", "the clearance-height form (over the paper's literal height)"))  # fmt: skip
+
+
+def print_what_each_buys(results: dict[str, dict[str, Any]], shown: int = 3) -> None:
+    """Where improved passes a criterion that a variant without one part fails, that part
+    buys it: one line per part, naming the first `shown` such criteria."""
+    if "improved" not in results:
+        return
+    ok = {c["check"] for c in results["improved"]["checks"] if c["passed"]}
+    lines = []
+    for variant, part in _PARTS:
+        if variant not in results:
+            continue
+        bought = [c["check"] for c in results[variant]["checks"] if not c["passed"] and c["check"] in ok]
+        if bought:
+            more = f" and {len(bought) - shown} more" if len(bought) > shown else ""
+            lines.append(f"  {part}: {'; '.join(bought[:shown])}{more}")
+        else:
+            lines.append(f"  {part}: nothing on this mission ({variant} meets every criterion improved meets)")
+    if lines:
+        print("what each part buys (criteria improved meets and the variant without the part fails):")
+        print("\n".join(lines))
 
 
 def _write_compare_json(a: argparse.Namespace, results: dict[str, dict[str, Any]]) -> int:

@@ -108,3 +108,20 @@ def test_direct_mode_without_a_simulator_is_a_bounded_wait(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines()[-1] == "companion: error: no state from the simulator for 1 s"
     assert "Traceback" not in r.stderr
+
+
+def test_what_each_part_buys_names_the_criteria_only_the_full_design_meets(capsys):
+    from companion.cli import print_what_each_buys
+
+    def checks(**passed):
+        return {"checks": [{"check": k.replace("_", " "), "passed": v, "value": ""} for k, v in passed.items()]}
+
+    print_what_each_buys({
+        "improved": checks(no_crash=True, escaped=True, clearance=False),
+        "no-ftc": checks(no_crash=False, escaped=True, clearance=False),  # fails clearance like improved
+        "traditional": checks(no_crash=True, escaped=True, clearance=False),
+    })  # fmt: skip
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == "  the fault-tolerant controller: no crash"
+    assert lines[2].startswith("  the height factor (over Khatib's field): nothing on this mission")
+    assert len(lines) == 3  # no literal-height run, no line for it

@@ -3,24 +3,27 @@ comparison a ratio measured in the same run, written as JSON too (default out/be
 with the machine it ran on, so changes can be compared over time.
 
 Row groups, in order (`--only NAME...` picks some):
-  tick       controller tick, µs median and p99 (target ≤ 25 µs)          bench_core
-  step       physics step (RK4), µs (target ≤ 20 µs, issue 2)              bench_core
-  estimator  wrench estimator update, µs (target ≤ 20 µs, issue 7)        bench_core
-  mission    in-process paper mission, real-time factor (target ≥ 100×)  bench_core
+  tick       controller tick, µs median and p99 (target {controller_tick_us} µs)          bench_core
+  step       physics step (RK4), µs (target {physics_step_us} µs, issue 2)              bench_core
+  estimator  wrench estimator update, µs (target {estimator_update_us} µs, issue 7)        bench_core
+  mission    in-process paper mission, real-time factor (target {paper_in_process_rtf}×)  bench_core
   fastpath   the same and the controller tick, interpreted (APF_PURE=1) beside compiled
   batch      the batch simulator against the same scenarios one by one (one process)
-  campaign   1,000 × 40 s campaign on 2 workers, batch (target ≤ 60 s) and one by one
-  udp        UDP lockstep paper mission, real-time factor (target ≥ 30×) bench_link
+  campaign   1,000 × 40 s campaign on 2 workers, batch (target {campaign_batch_wall_s} s) and one by one
+  udp        UDP lockstep paper mission, real-time factor (target {paper_udp_lockstep_rtf}×) bench_link
   sih        PX4 SIH and the UDP lockstep paper mission, back to back in pairs: the
-             ratio ours / SIH (target ≥ 1.0; PX4's build from ../shared/sitl/px4) bench_px4
+             ratio ours / SIH (target {udp_lockstep_vs_sih}; PX4's build from ../shared/sitl/px4) bench_px4
   px4        PX4 SIH at its fastest and the paper-px4 lockstep mission (PX4 + sim-bridge +
-             companion, target ≥ 4×), back to back, with CPU per process     bench_px4
+             companion, target {px4_lockstep_mission_rtf}×, and / SIH {px4_lockstep_vs_sih}), back to back,
+             with CPU per process                                          bench_px4
   ardupilot  the paper-ardupilot lockstep mission (ArduCopter JSON + sim-bridge +
              companion): real-time factor and CPU per process              bench_ardupilot
-  replay     replay msg/s against pymavlink's raw read (target ≥ 0.80)    bench_replay
-  rotorpy    hover-and-circle at 100 Hz and 1 kHz, ours and rotorpy's RTF bench_rotorpy
+  replay     replay msg/s against pymavlink decoding every message (target {replay_vs_pymavlink};
+             the reader alone {replay_decode_vs_pymavlink})                                    bench_replay
+  rotorpy    hover-and-circle at 100 Hz and 1 kHz, ours and rotorpy's RTF (ours / rotorpy
+             {rotorpy_ratio}, each within its error bound)                       bench_rotorpy
   rss        peak RSS of `companion run` (direct) and `sim-bridge`, MB    bench_rss
-             (target ≤ 120 MB each), paper mission and (not --quick) 10 minutes
+             (target {rss_mb} MB each), paper mission and (not --quick) 10 minutes
 
 A later row is one function registered with @group("name"): it takes the Context and
 returns Rows. Ratio ≥ 1 meets the target (for a comparison it is ours / theirs). Exit
@@ -55,7 +58,7 @@ import bench_px4  # noqa: E402
 import bench_replay  # noqa: E402
 import bench_rotorpy  # noqa: E402  (rotorpy itself is imported only by its row)
 import bench_rss  # noqa: E402
-from targets import limit  # noqa: E402  (every target's one source)
+from targets import TARGETS, limit  # noqa: E402  (every target's one source)
 from targets import text as target_text  # noqa: E402
 
 from quadmodel.schema import load_mission  # noqa: E402
@@ -542,7 +545,8 @@ def run(names: list[str], quick: bool, progress: Callable[[str], None]) -> list[
 
 def main(argv: list[str] | None = None) -> int:
     names = [n for n, _ in GROUPS]
-    ap = argparse.ArgumentParser(prog="bench_all.py", description=__doc__,
+    doc = (__doc__ or "").format(**{k: target_text(k) for k in TARGETS})  # the targets from targets.py
+    ap = argparse.ArgumentParser(prog="bench_all.py", description=doc,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--json", metavar="PATH", default=str(ROOT / "out" / "bench.json"),
                     help="where to write the table as JSON (default out/bench.json)")  # fmt: skip

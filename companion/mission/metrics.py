@@ -82,6 +82,7 @@ def estimate_convergence(t, rho, rho_w, ms) -> list[dict[str, Any]]:
 
 
 def compute_metrics(r: RunResult) -> dict[str, Any]:
+    """SPEC §9 metrics of a run: a JSON-ready dict, its keys in the report's order."""
     L, ms = r.log, r.mission
     t = L["t"]
     p = L["p"]
@@ -90,55 +91,12 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
     z4 = np.linalg.norm(L["z4"], axis=1)
     dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
 
-    clear = min_clearance_per_obstacle(p, ms.obstacles)
-    height_near = []
-    for ob in ms.obstacles:
-        near = axis_distance(p, ob) < ob.r_p
-        height_near.append(float(p[near, 2].max()) if near.any() else None)
-    finite_clear = [c for c in clear if c is not None]
-    min_clear = min(finite_clear) if finite_clear else None
-    surf = [c - ob.r_c for c, ob in zip(clear, ms.obstacles) if c is not None]
-
-    trapped = L["trapped"] > 0.5
-    first_trap = float(t[trapped.argmax()]) if trapped.any() else None
-    # rejoined: first time after the last trap that |z1| < 0.5 m
-    after = np.ones_like(trapped) if not trapped.any() else (t > t[np.where(trapped)[0][-1]])
-    rej = np.where(after & (z1 < 0.5))[0]
-    rejoin_t = float(t[rej[0]]) if len(rej) else None
-    rms_after = float(np.sqrt(np.mean(z1[rej[0] :] ** 2))) if len(rej) else None
-
+    clearance = _clearance_metrics(p, ms.obstacles)
+    tracking = _trap_metrics(t, p, z1, L["trapped"])
     est = estimate_convergence(t, L["rho"], L["rho_w"], ms)
     fault_events = [(float(te), text) for te, text in r.events if text.startswith("motor ")]
-    windows = []
-    conv: list[dict[str, Any]] = []
     rho, rho_hat = L["rho"], L["rho_hat"]
-    for w in ms.faults.windows:
-        inside = (t >= w.start_s) & (t <= w.end_s)
-        windows.append(
-            {
-                "start_s": w.start_s,
-                "end_s": w.end_s,
-                "max_z3_m": _opt(z3[inside].max() if inside.any() else None, 9),
-                "max_z4": _opt(z4[inside].max() if inside.any() else None, 9),
-                "rms_z3_m": _opt(np.sqrt(np.mean(z3[inside] ** 2)) if inside.any() else None, 9),
-                "rms_z4": _opt(np.sqrt(np.mean(z4[inside] ** 2)) if inside.any() else None, 9),
-            }
-        )
-        per_motor = []
-        during = (t >= w.start_s) & (t < w.end_s)  # the fault itself, not the sample after it clears
-        for i in range(4):
-            err = np.abs(rho_hat[during, i] - rho[during, i])
-            tt = t[during]
-            bad = np.where(err > CONVERGE_TOL)[0]
-            if len(tt) == 0:
-                per_motor.append(None)
-            elif len(bad) == 0:
-                per_motor.append(0.0)
-            elif bad[-1] == len(tt) - 1:
-                per_motor.append(None)  # still outside the band at the window's end
-            else:
-                per_motor.append(round(float(tt[bad[-1] + 1] - w.start_s), 4))
-        conv.append({"onset_s": w.start_s, "motors": per_motor})
+    windows, conv = _fault_window_metrics(t, z3, z4, rho, rho_hat, ms)
 
     ticks = L["tick_s"]
     ctrl_period = dt
@@ -152,15 +110,8 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
             for c in r.collisions
         ],
         "ground_impacts": [{"t_s": round(a, 4), "speed_mps": round(b, 4)} for a, b in r.ground_impacts],
-        "min_clearance_m": _opt(min_clear),
-        "min_clearance_per_obstacle_m": [_opt(c) for c in clear],
-        "min_surface_clearance_m": _opt(min(surf)) if surf else None,
-        "max_height_within_rp_m": [_opt(h) for h in height_near],
-        "first_trap_time_s": _opt(first_trap, 4),
-        "peak_height_m": _opt(float(p[:, 2].max())),
-        "rejoin_time_s": _opt(rejoin_t, 4),
-        "final_tracking_error_m": _opt(float(z1[-1]), 9),
-        "rms_tracking_error_after_rejoin_m": _opt(rms_after, 9),
+        **clearance,
+        **tracking,
         "fault_windows": windows,
         "rho_true_final": [round(float(x), 6) for x in rho[-1]],
         "rho_hat_final": [round(float(x), 6) for x in rho_hat[-1]],
@@ -181,6 +132,92 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
         "real_time_factor": round(float(t[-1]) / r.wall_time_s, 2) if r.wall_time_s > 0 else None,
         "events": [{"t_s": round(a, 4), "event": b} for a, b in r.events],
     }
+    _report_batch_timing(m, r, float(t[-1]))
+    return m
+
+
+def _clearance_metrics(p: np.ndarray, obstacles) -> dict[str, Any]:
+    """The clearance keys of the metrics: least clearance overall, per obstacle, to the surface, height near each."""
+    clear = min_clearance_per_obstacle(p, obstacles)
+    height_near = []
+    for ob in obstacles:
+        near = axis_distance(p, ob) < ob.r_p
+        height_near.append(float(p[near, 2].max()) if near.any() else None)
+    finite_clear = [c for c in clear if c is not None]
+    min_clear = min(finite_clear) if finite_clear else None
+    surf = [c - ob.r_c for c, ob in zip(clear, obstacles) if c is not None]
+    return {
+        "min_clearance_m": _opt(min_clear),
+        "min_clearance_per_obstacle_m": [_opt(c) for c in clear],
+        "min_surface_clearance_m": _opt(min(surf)) if surf else None,
+        "max_height_within_rp_m": [_opt(h) for h in height_near],
+    }
+
+
+def _trap_metrics(t: np.ndarray, p: np.ndarray, z1: np.ndarray, trapped_flag: np.ndarray) -> dict[str, Any]:
+    """The trap and tracking keys: first trap, peak height, rejoin after the last trap, tracking error."""
+    trapped = trapped_flag > 0.5
+    first_trap = float(t[trapped.argmax()]) if trapped.any() else None
+    # rejoined: first time after the last trap that |z1| < 0.5 m
+    after = np.ones_like(trapped) if not trapped.any() else (t > t[np.where(trapped)[0][-1]])
+    rej = np.where(after & (z1 < 0.5))[0]
+    rejoin_t = float(t[rej[0]]) if len(rej) else None
+    rms_after = float(np.sqrt(np.mean(z1[rej[0] :] ** 2))) if len(rej) else None
+    return {
+        "first_trap_time_s": _opt(first_trap, 4),
+        "peak_height_m": _opt(float(p[:, 2].max())),
+        "rejoin_time_s": _opt(rejoin_t, 4),
+        "final_tracking_error_m": _opt(float(z1[-1]), 9),
+        "rms_tracking_error_after_rejoin_m": _opt(rms_after, 9),
+    }
+
+
+def _fault_window_metrics(
+    t: np.ndarray, z3: np.ndarray, z4: np.ndarray, rho: np.ndarray, rho_hat: np.ndarray, ms
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Per fault window: the |z3|/|z4| peaks and RMS inside it, and each motor's ρ̂ convergence time."""
+    windows = []
+    conv: list[dict[str, Any]] = []
+    for w in ms.faults.windows:
+        inside = (t >= w.start_s) & (t <= w.end_s)
+        windows.append(
+            {
+                "start_s": w.start_s,
+                "end_s": w.end_s,
+                "max_z3_m": _opt(z3[inside].max() if inside.any() else None, 9),
+                "max_z4": _opt(z4[inside].max() if inside.any() else None, 9),
+                "rms_z3_m": _opt(np.sqrt(np.mean(z3[inside] ** 2)) if inside.any() else None, 9),
+                "rms_z4": _opt(np.sqrt(np.mean(z4[inside] ** 2)) if inside.any() else None, 9),
+            }
+        )
+        during = (t >= w.start_s) & (t < w.end_s)  # the fault itself, not the sample after it clears
+        conv.append({"onset_s": w.start_s, "motors": _motor_convergence(t, rho, rho_hat, during, w.start_s)})
+    return windows, conv
+
+
+def _motor_convergence(
+    t: np.ndarray, rho: np.ndarray, rho_hat: np.ndarray, during: np.ndarray, start_s: float
+) -> list[float | None]:
+    """Each motor's time from the onset until ρ̂ stays within CONVERGE_TOL of ρ (None: never, or no samples)."""
+    per_motor: list[float | None] = []
+    for i in range(4):
+        err = np.abs(rho_hat[during, i] - rho[during, i])
+        tt = t[during]
+        bad = np.where(err > CONVERGE_TOL)[0]
+        if len(tt) == 0:
+            per_motor.append(None)
+        elif len(bad) == 0:
+            per_motor.append(0.0)
+        elif bad[-1] == len(tt) - 1:
+            per_motor.append(None)  # still outside the band at the window's end
+        else:
+            per_motor.append(round(float(tt[bad[-1] + 1] - start_s), 4))
+    return per_motor
+
+
+def _report_batch_timing(m: dict[str, Any], r: RunResult, t_end: float) -> None:
+    """Flown in a batch: move the batch's shared tick and wall clock under "batch", not as this scenario's."""
+    L = r.log
     n_batch = L.extra.get("batch_scenarios")
     if n_batch is not None:
         # flown in a batch: the tick and the wall clock were the batch's, not this scenario's
@@ -190,12 +227,11 @@ def compute_metrics(r: RunResult) -> dict[str, Any]:
             "scenarios": int(n_batch),
             "tick_mean_us": m["tick_mean_us"], "tick_max_us": m["tick_max_us"],
             "missed_deadlines": m["missed_deadlines"], "wall_time_s": round(wall_b, 4),
-            "real_time_factor": round(float(t[-1]) / wall_b, 2) if wall_b > 0 else None,
+            "real_time_factor": round(t_end / wall_b, 2) if wall_b > 0 else None,
             "wall_per_scenario_s": round(r.wall_time_s, 4),
         }  # fmt: skip
         for key in ("tick_mean_us", "tick_max_us", "missed_deadlines", "wall_time_s", "real_time_factor"):
             m[key] = None
-    return m
 
 
 def evaluate(m: dict[str, Any], r: RunResult) -> list[tuple[str, bool, str]]:

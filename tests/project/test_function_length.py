@@ -24,6 +24,7 @@ SPLIT = (
     ("companion/mission/plots.py", "write_plots"),
     ("companion/campaign/sweep.py", "load_sweep"),
     ("mavio/link.py", "UdpEndpoint._ingest"),
+    ("companion/mission/metrics.py", "compute_metrics"),
 )
 
 

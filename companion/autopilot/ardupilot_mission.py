@@ -17,6 +17,7 @@ the same way.
 from __future__ import annotations
 
 import shutil
+import subprocess
 import time
 from pathlib import Path
 
@@ -155,27 +156,9 @@ def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=pri
     faults start then) and the live ρ̂ published; ArduCopter stopped first, then sim-bridge
     (it writes the truth log); scored on the truth. Raises ArduPilotNotFound, CannotFly,
     FlightError."""
-    import os
-    import subprocess
-    import sys
+    from companion.autopilot.orchestrate import Epoch, _free_udp_port
 
-    from companion.autopilot.ardupilot_vehicle import UnflyableVehicle, vehicle_params
-    from companion.autopilot.orchestrate import (
-        BOOT_MARGIN_S,
-        ESTIMATOR_RATE_HZ,
-        CannotFly,
-        Epoch,
-        _free_udp_port,
-        estimate_metrics,
-        truth_metrics,
-    )
-    from companion.mission.udp_runner import stop
-    from sim_bridge.ardupilot_json import motor_channels
-
-    try:
-        params = {**vehicle_params(ms.vehicle), **opt.ardupilot_params}
-    except UnflyableVehicle as e:
-        raise CannotFly(f"{ms.name}: {e}") from None
+    params = _json_vehicle_params(ms, opt)
     src = ap.locate(opt.ardupilot_dir)
     out = Path(opt.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -185,27 +168,17 @@ def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=pri
     shutil.rmtree(work / "logs", ignore_errors=True)
     control_port = _free_udp_port()
     speed = opt.speed if opt.speed is not None else JSON_MAX_SPEED
-    sb_cmd = [sys.executable, "-m", "sim_bridge.cli", "serve", mission_path, "--ardupilot-json", "--instance",
-              str(opt.instance), "--duration", f"{ms.duration_s + BOOT_MARGIN_S:g}", "--peer-timeout", "60",
-              "--truth-log", str(truth), "--control", f"udp:127.0.0.1:{control_port}", "--speed", f"{speed:g}"]
-    if opt.seed is not None:
-        sb_cmd += ["--seed", str(opt.seed)]
+    sb_cmd = _sim_bridge_cmd(mission_path, ms, opt, truth, control_port, speed)
     extra: tuple[str, ...] = ()
     if opt.gcs is not None:
         extra = ("--serial1", f"udpclient:{opt.gcs[0]}:{opt.gcs[1]}")
     tlog = str(out / "session.tlog")
     wall0 = time.monotonic()
     fl = _client(ms, opt, tlog, log)
-    if opt.estimate:
-        from companion.autopilot.live_estimate import LiveEstimator
-
-        fl.estimator = LiveEstimator(ms.vehicle, rate_hz=ESTIMATOR_RATE_HZ, motor_channels=motor_channels(ms.vehicle))
-        fl.planner_uses_estimate = opt.planner_uses_estimate
+    _attach_live_estimator(fl, ms, opt)
     sb = proc = epoch = None
     try:
-        with (out / "sim-bridge.out").open("w") as sb_out:
-            sb = subprocess.Popen(sb_cmd, stdout=sb_out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                  env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+        sb = _start_sim_bridge(sb_cmd, out / "sim-bridge.out")
         epoch = Epoch(control_port)
         fl.on_start = epoch
         proc = ap.start(src, "JSON", opt.instance, work, params, speedup=JSON_SPEEDUP, extra=extra)
@@ -219,13 +192,79 @@ def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=pri
 
         mission_wall, mission_vehicle = fly_mission(fl, ms.duration_s, log, opt.quiet, pace=pace)
     finally:
-        fl.close()
-        if epoch is not None:
-            epoch.close()
-        if proc is not None:  # first, while sim-bridge still answers its frames
-            proc.stop()
-        if sb is not None:
-            stop(sb, grace_s=20.0)  # writes the truth log on SIGTERM
+        _stop_json_flight(fl, epoch, proc, sb)
+    m = _json_flight_metrics(ms, opt, fl, truth, tlog, params, proc, speed)
+    rtf = round(mission_vehicle / mission_wall, 2) if mission_wall > 0 else None
+    m.update({"wall_time_s": round(time.monotonic() - wall0, 2), "mission_wall_s": round(mission_wall, 2),
+              "mission_real_time_factor": rtf})  # fmt: skip
+    return m, fl.rec
+
+
+def _json_vehicle_params(ms: Mission, opt: AutopilotOptions) -> dict:
+    """ArduCopter's parameters for the mission's vehicle (a vehicle it cannot fly is CannotFly, exit 2)."""
+    from companion.autopilot.ardupilot_vehicle import UnflyableVehicle, vehicle_params
+    from companion.autopilot.orchestrate import CannotFly
+
+    try:
+        return {**vehicle_params(ms.vehicle), **opt.ardupilot_params}
+    except UnflyableVehicle as e:
+        raise CannotFly(f"{ms.name}: {e}") from None
+
+
+def _sim_bridge_cmd(mission_path: str, ms: Mission, opt: AutopilotOptions, truth: Path, control_port: int,
+                    speed: float) -> list[str]:  # fmt: skip
+    """sim-bridge's command line: the JSON physics for instance N, the truth log, the epoch's control port."""
+    import sys
+
+    from companion.autopilot.orchestrate import BOOT_MARGIN_S
+
+    sb_cmd = [sys.executable, "-m", "sim_bridge.cli", "serve", mission_path, "--ardupilot-json", "--instance",
+              str(opt.instance), "--duration", f"{ms.duration_s + BOOT_MARGIN_S:g}", "--peer-timeout", "60",
+              "--truth-log", str(truth), "--control", f"udp:127.0.0.1:{control_port}", "--speed", f"{speed:g}"]
+    if opt.seed is not None:
+        sb_cmd += ["--seed", str(opt.seed)]
+    return sb_cmd
+
+
+def _attach_live_estimator(fl: ArduCopterGuided, ms: Mission, opt: AutopilotOptions) -> None:
+    """With --estimate: the live ρ̂ estimator on the client (its model is the mission's vehicle, which flies here)."""
+    from companion.autopilot.orchestrate import ESTIMATOR_RATE_HZ
+    from sim_bridge.ardupilot_json import motor_channels
+
+    if opt.estimate:
+        from companion.autopilot.live_estimate import LiveEstimator
+
+        fl.estimator = LiveEstimator(ms.vehicle, rate_hz=ESTIMATOR_RATE_HZ, motor_channels=motor_channels(ms.vehicle))
+        fl.planner_uses_estimate = opt.planner_uses_estimate
+
+
+def _start_sim_bridge(sb_cmd: list[str], out_path: Path) -> subprocess.Popen:
+    """sim-bridge started, its output to out_path, unbuffered so the file is current."""
+    import os
+
+    with out_path.open("w") as sb_out:
+        return subprocess.Popen(sb_cmd, stdout=sb_out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+
+
+def _stop_json_flight(fl: ArduCopterGuided, epoch, proc, sb: subprocess.Popen | None) -> None:
+    """Close the client and the epoch, stop ArduCopter, then sim-bridge (it writes the truth log on SIGTERM)."""
+    from companion.mission.udp_runner import stop
+
+    fl.close()
+    if epoch is not None:
+        epoch.close()
+    if proc is not None:  # first, while sim-bridge still answers its frames
+        proc.stop()
+    if sb is not None:
+        stop(sb, grace_s=20.0)  # writes the truth log on SIGTERM
+
+
+def _json_flight_metrics(ms: Mission, opt: AutopilotOptions, fl: ArduCopterGuided, truth: Path, tlog: str,
+                         params: dict, proc, speed: float) -> dict:  # fmt: skip
+    """The flight scored on sim-bridge's truth, with the report, the figures and (--estimate) the ρ̂ metrics."""
+    from companion.autopilot.orchestrate import estimate_metrics, truth_metrics
+
     rec = fl.rec
     m = truth_metrics(ms, truth, rec)
     m.update(_flight_report(fl, rec, tlog))
@@ -238,7 +277,4 @@ def fly_ardupilot(mission_path: str, ms: Mission, opt: AutopilotOptions, log=pri
     if opt.estimate:
         m.update(estimate_metrics(ms, Path(tlog), rec))
         m["planner_uses_estimate"] = opt.planner_uses_estimate
-    rtf = round(mission_vehicle / mission_wall, 2) if mission_wall > 0 else None
-    m.update({"wall_time_s": round(time.monotonic() - wall0, 2), "mission_wall_s": round(mission_wall, 2),
-              "mission_real_time_factor": rtf})  # fmt: skip
-    return m, rec
+    return m

@@ -25,6 +25,7 @@ SPLIT = (
     ("companion/campaign/sweep.py", "load_sweep"),
     ("mavio/link.py", "UdpEndpoint._ingest"),
     ("companion/mission/metrics.py", "compute_metrics"),
+    ("companion/autopilot/ardupilot_mission.py", "fly_ardupilot"),
 )
 
 

@@ -124,6 +124,24 @@ class MavsdkPx4Offboard:
         self.takeoff_alt_m = takeoff_alt_m
         self.stall_s = stall_s  # wall seconds without the vehicle's clock moving: it has stopped
         self.ack_timeout_s = ack_timeout_s  # kept for the interface: MAVSDK times its commands itself
+        tlog = self._init_link(intake, tlog_path)
+        self._init_flight_state(wake_on)
+        self.version = mavsdk.__version__
+        mavsdk.log_subscribe(self._mavsdk_log)
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        cfg.component_id = MAV_COMP_ID_ONBOARD_COMPUTER  # the pymavlink client's identity: system 1, component 191
+        self.sdk = Mavsdk(cfg)
+        cfg.destroy()
+        url = f"udpin://{listen[0]}:{listen[1]}" if intake == "direct" else "raw://"
+        result = self.sdk.add_any_connection(url)
+        if result != ConnectionResult.SUCCESS:
+            self.sdk.destroy()
+            raise FlightError(f"MAVSDK could not listen on {url} ({ConnectionResult(result).name})")
+        if intake == "pymavlink":
+            self._open_pymavlink_intake(listen, tlog)
+
+    def _init_link(self, intake: str, tlog_path: str | None) -> TlogWriter | None:
+        """The intake's fields and the tlog (returned: intake "pymavlink" hands it to its endpoint)."""
         # where the raw telemetry comes in (see the module docstring): "pymavlink", the project's UDP
         # endpoint owns the socket and MAVSDK is fed its bytes over a raw:// connection; "direct", MAVSDK
         # owns the socket and MavlinkDirect subscriptions bring the raw messages (as JSON)
@@ -136,6 +154,10 @@ class MavsdkPx4Offboard:
         self.ep: _TapEndpoint | None = None
         self._reader: threading.Thread | None = None
         self._closing = False
+        return tlog
+
+    def _init_flight_state(self, wake_on: str) -> None:
+        """What the callbacks record and the phases wait on, before anything has come in."""
         # what wakes the mission loop: only a new position (the default: the reference reads p and v,
         # nothing of the attitude), or every new state, LOCAL_POSITION_NED or ATTITUDE_QUATERNION, as
         # Px4Offboard does (its setpoints then lock onto the attitude's arrivals, each using a position
@@ -172,29 +194,20 @@ class MavsdkPx4Offboard:
         self._rx: dict[str, int] = {}
         self._bad_json = 0
         self.system = self.action = self.offboard = self.telemetry = self.direct = self.info = None
-        self.version = mavsdk.__version__
-        mavsdk.log_subscribe(self._mavsdk_log)
-        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
-        cfg.component_id = MAV_COMP_ID_ONBOARD_COMPUTER  # the pymavlink client's identity: system 1, component 191
-        self.sdk = Mavsdk(cfg)
-        cfg.destroy()
-        url = f"udpin://{listen[0]}:{listen[1]}" if intake == "direct" else "raw://"
-        result = self.sdk.add_any_connection(url)
-        if result != ConnectionResult.SUCCESS:
+
+    def _open_pymavlink_intake(self, listen: tuple[str, int], tlog: TlogWriter | None) -> None:
+        """Intake "pymavlink": the project's endpoint on `listen`, tapped into MAVSDK's raw connection; its reader."""
+        try:
+            self.ep = _TapEndpoint(1, MAV_COMP_ID_ONBOARD_COMPUTER, bind=listen, tlog=tlog)
+        except OSError as e:
             self.sdk.destroy()
-            raise FlightError(f"MAVSDK could not listen on {url} ({ConnectionResult(result).name})")
-        if intake == "pymavlink":
-            try:
-                self.ep = _TapEndpoint(1, MAV_COMP_ID_ONBOARD_COMPUTER, bind=listen, tlog=tlog)
-            except OSError as e:
-                self.sdk.destroy()
-                raise FlightError(f"cannot listen on {listen[0]}:{listen[1]}: {e.strerror}") from None
-            self.ep.fast_ids = frozenset(_ID.values())
-            self.ep.skip_ids = UNREAD_IDS
-            self.ep.tap = self.sdk.pass_received_raw_bytes
-            self.sdk.subscribe_raw_bytes_to_be_sent(self._to_autopilot)
-            self._reader = threading.Thread(target=self._read, name="companion-intake", daemon=True)
-            self._reader.start()
+            raise FlightError(f"cannot listen on {listen[0]}:{listen[1]}: {e.strerror}") from None
+        self.ep.fast_ids = frozenset(_ID.values())
+        self.ep.skip_ids = UNREAD_IDS
+        self.ep.tap = self.sdk.pass_received_raw_bytes
+        self.sdk.subscribe_raw_bytes_to_be_sent(self._to_autopilot)
+        self._reader = threading.Thread(target=self._read, name="companion-intake", daemon=True)
+        self._reader.start()
 
     # -- callbacks (MAVSDK's thread): record, notify, never raise -------------------------
     def _mavsdk_log(self, level, message: str, file, line) -> bool:

@@ -26,6 +26,7 @@ SPLIT = (
     ("mavio/link.py", "UdpEndpoint._ingest"),
     ("companion/mission/metrics.py", "compute_metrics"),
     ("companion/autopilot/ardupilot_mission.py", "fly_ardupilot"),
+    ("companion/autopilot/mavsdk_flight.py", "MavsdkPx4Offboard.__init__"),
 )
 
 

@@ -17,6 +17,7 @@ from companion.campaign.runner import (
     Collected,
     DaskError,
     RowWriter,
+    RunSpec,
     batch_executor,
     dask_executor,
     pool_executor,
@@ -113,21 +114,11 @@ def _usage(msg: str) -> int:
 
 
 def cmd_campaign(a: argparse.Namespace) -> int:
+    """`companion campaign SWEEP`: fly the sweep's runs × variants, write the rows and the summary."""
     sw = load_sweep(a.sweep)
-    if a.workers is not None and a.workers < 1:
-        return _usage(f"--workers must be at least 1, got {a.workers}")
-    if a.workers is not None and a.dask:
-        return _usage("--workers sizes the local pool; with --dask the scheduler's workers run the campaign")
-    if a.batch is not None and a.batch < 1:
-        return _usage(f"--batch must be at least 1, got {a.batch}")
-    if a.batch is not None and a.dask:
-        return _usage("--batch runs in the local pool; it does not combine with --dask")
-    if a.runs is not None and a.runs < 1:
-        return _usage(f"--runs must be at least 1, got {a.runs}")
-    if not a.dask_timeout > 0:
-        return _usage(f"--dask-timeout must be positive, got {a.dask_timeout:g}")
-    if a.dask_retries < 0:
-        return _usage(f"--dask-retries must be ≥ 0, got {a.dask_retries}")
+    bad = _bad_campaign_option(a)
+    if bad is not None:
+        return _usage(bad)
     variants = tuple(dict.fromkeys(a.variants)) if a.variants else sw.variants
     runs = min(a.runs, sw.runs) if a.runs else sw.runs
     out = Path(a.out) if a.out else Path("out") / "campaigns" / f"{sw.name}.csv"
@@ -135,17 +126,7 @@ def cmd_campaign(a: argparse.Namespace) -> int:
         return _usage(f"--out {out}: the rows file must end in .csv or .parquet")
     summary_path = out.with_name(out.stem + ".summary.json")
     specs = specs_for(sw, runs, variants)
-    if a.dask:
-        executor = dask_executor(a.dask, retries=a.dask_retries, connect_timeout_s=min(30.0, a.dask_timeout),
-                                 stall_timeout_s=a.dask_timeout)  # fmt: skip
-        where = f"Dask scheduler {a.dask}"
-    else:
-        import os
-
-        n = a.workers or os.cpu_count() or 1
-        executor, where = pool_executor(n), ("this process" if n == 1 else f"a local pool of {n} processes")
-        if a.batch:
-            executor, where = batch_executor(a.batch, n), f"{where}, batches of {a.batch}"
+    executor, where = _campaign_executor(a)
     if not a.quiet:
         print(f"companion: campaign {sw.name} ({sw.source}): {runs} runs × {len(variants)} variants "
               f"({', '.join(variants)}) on {sw.base_ref}, seed {sw.seed}, on {where}", file=sys.stderr)  # fmt: skip
@@ -153,23 +134,11 @@ def cmd_campaign(a: argparse.Namespace) -> int:
         writer = RowWriter(out)
     except ValueError as e:
         return _usage(str(e))
-    bar = _Bar(len(specs), a.quiet)
-    got = Collected()
-    interrupted = False
-    t0 = time.perf_counter()
     try:
-        with writer:
-            run_campaign(specs, executor, got, writer.write, lambda g: bar(g.done, g.failed, len(g.errors)))
+        got, interrupted, wall = _fly_campaign(specs, executor, writer, out, a.quiet)
     except DaskError as e:
-        bar.done()
-        if not got.rows:
-            out.unlink(missing_ok=True)  # nothing ran: leave no empty rows file behind
         return _usage(str(e))
-    except KeyboardInterrupt:
-        interrupted = True
-    bar.done()
     rows, errors = got.rows, got.errors
-    wall = time.perf_counter() - t0
     s = summarize(rows, variants)
     doc = {
         "campaign": sw.name,
@@ -187,8 +156,72 @@ def cmd_campaign(a: argparse.Namespace) -> int:
         "variants_summary": s,
     }
     summary_path.write_text(json.dumps(doc, indent=2) + "\n")
+    return _print_campaign_outcome(sw.name, got, len(specs), s, wall, where, out, summary_path, interrupted)
+
+
+def _bad_campaign_option(a: argparse.Namespace) -> str | None:
+    """The first option out of range or not combinable (a usage error, exit 2), None when all are fine."""
+    if a.workers is not None and a.workers < 1:
+        return f"--workers must be at least 1, got {a.workers}"
+    if a.workers is not None and a.dask:
+        return "--workers sizes the local pool; with --dask the scheduler's workers run the campaign"
+    if a.batch is not None and a.batch < 1:
+        return f"--batch must be at least 1, got {a.batch}"
+    if a.batch is not None and a.dask:
+        return "--batch runs in the local pool; it does not combine with --dask"
+    if a.runs is not None and a.runs < 1:
+        return f"--runs must be at least 1, got {a.runs}"
+    if not a.dask_timeout > 0:
+        return f"--dask-timeout must be positive, got {a.dask_timeout:g}"
+    if a.dask_retries < 0:
+        return f"--dask-retries must be ≥ 0, got {a.dask_retries}"
+    return None
+
+
+def _campaign_executor(a: argparse.Namespace) -> tuple[Any, str]:
+    """Where the runs go (a Dask scheduler, a local pool, batches in it) and how the output names it."""
+    if a.dask:
+        executor = dask_executor(a.dask, retries=a.dask_retries, connect_timeout_s=min(30.0, a.dask_timeout),
+                                 stall_timeout_s=a.dask_timeout)  # fmt: skip
+        where = f"Dask scheduler {a.dask}"
+    else:
+        import os
+
+        n = a.workers or os.cpu_count() or 1
+        executor, where = pool_executor(n), ("this process" if n == 1 else f"a local pool of {n} processes")
+        if a.batch:
+            executor, where = batch_executor(a.batch, n), f"{where}, batches of {a.batch}"
+    return executor, where
+
+
+def _fly_campaign(specs: list[RunSpec], executor: Any, writer: RowWriter, out: Path,
+                  quiet: bool) -> tuple[Collected, bool, float]:  # fmt: skip
+    """Run the specs into the rows file with the progress bar: (collected, interrupted, wall s); a
+    DaskError is raised on, after removing a rows file nothing was written to."""
+    bar = _Bar(len(specs), quiet)
+    got = Collected()
+    interrupted = False
+    t0 = time.perf_counter()
+    try:
+        with writer:
+            run_campaign(specs, executor, got, writer.write, lambda g: bar(g.done, g.failed, len(g.errors)))
+    except DaskError:
+        bar.done()
+        if not got.rows:
+            out.unlink(missing_ok=True)  # nothing ran: leave no empty rows file behind
+        raise
+    except KeyboardInterrupt:
+        interrupted = True
+    bar.done()
+    return got, interrupted, time.perf_counter() - t0
+
+
+def _print_campaign_outcome(name: str, got: Collected, n_specs: int, s: dict[str, Any], wall: float, where: str,
+                            out: Path, summary_path: Path, interrupted: bool) -> int:  # fmt: skip
+    """The closing lines (counts, the summary, the first errors, where the files went) and the exit code."""
+    rows, errors = got.rows, got.errors
     state = "stopped by a signal after" if interrupted else "done:"
-    print(f"campaign {sw.name} · {state} {len(rows)} of {len(specs)} runs in {wall:.1f} s on {where}")
+    print(f"campaign {name} · {state} {len(rows)} of {n_specs} runs in {wall:.1f} s on {where}")
     for line in format_summary(s):
         print(line)
     for k, v, e in errors[:10]:

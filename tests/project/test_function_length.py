@@ -27,6 +27,7 @@ SPLIT = (
     ("companion/mission/metrics.py", "compute_metrics"),
     ("companion/autopilot/ardupilot_mission.py", "fly_ardupilot"),
     ("companion/autopilot/mavsdk_flight.py", "MavsdkPx4Offboard.__init__"),
+    ("companion/campaign/cli.py", "cmd_campaign"),
 )
 
 

@@ -400,16 +400,50 @@ def replay(path: str | Path, mission_path: str | None = None, estimator: str = "
 
 def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, mission_note: str, meta: dict,
                 estimator: str) -> ReplayResult:  # fmt: skip
+    """One log of the file: its session kind, the re-runs, the motor estimates and the planner along it."""
     ensure_boots(log)
+    _require_telemetry(log)
+    by_sender = _count_by_sender(tfile)
+    own, published, sidecar, shift, truth = _session_truth(log, tfile, ms, meta)
+    notes: list[str] = []
+    rerun, live = _reruns(log, tfile, ms, estimator, own, published, notes)
+    fit = None
+    if ms is not None and not truth and log.state is not None and estimator != "relative":
+        fit = model_fit(log.state, log.motors, ms.vehicle, log.flights)
+        if not fit.fits:
+            log.warnings.append(fit.note)
+    est, rel, wrench, fit, per_flight, why = _motor_estimates(log, ms, estimator, truth, fit, notes)
+    planner = None
+    if ms is not None and log.state is not None and len(log.state) > 1:
+        aligned = own or sidecar
+        planner = planner_along(log.state, ms, aligned)
+    r = ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender, wrench)
+    r.per_flight, r.fit, r.truth, r.live, r.why_no_estimate = per_flight, fit, truth, live, why
+    r.truth_shift_s = shift
+    return r
+
+
+def _require_telemetry(log: FlightLog) -> None:
+    """A log with neither a state nor motor outputs has nothing to replay: LogError."""
     if log.state is None and log.motors is None:
         raise LogError(f"{log.path}: no vehicle telemetry (no state, no motor outputs) in "
                        f"{log.valid_messages} valid messages"
                        + (f" (log {log.log_index} of {log.logs_in_file})" if log.logs_in_file > 1 else ""))
+
+
+def _count_by_sender(tfile: TlogFile | None) -> dict[str, int]:
+    """Messages per "system/component" in a tlog (empty for other logs)."""
     by_sender: dict[str, int] = {}
     if tfile is not None:
         for r in tfile.scan.records:
             key = f"{r[4]}/{r[5]}"
             by_sender[key] = by_sender.get(key, 0) + 1
+    return by_sender
+
+
+def _session_truth(log: FlightLog, tfile: TlogFile | None, ms: Mission | None,
+                   meta: dict) -> tuple[bool, bool, bool, float, bool]:  # fmt: skip
+    """Whose session the log is: (own direct-mode, published ρ̂, sidecar, mission-time shift, mission is truth)."""
     own = tfile is not None and log.counts.get("HIL_ACTUATOR_CONTROLS", 0) > 0
     nvf = dialect.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
     published = tfile is not None and any(r[5] == COMPANION_COMPONENT and r[3] == nvf for r in tfile.scan.records)
@@ -421,8 +455,13 @@ def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, miss
         b = log.boots[0]
         shift = (b.clock_start_s - b.t_start) - meta["epoch_s"]
     truth = ms is not None and (own or sidecar or (published and meta.get("epoch_s") is not None))
+    return own, published, sidecar, shift, truth
+
+
+def _reruns(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, estimator: str, own: bool,
+            published: bool, notes: list[str]) -> tuple[RerunResult | None, LiveRerun | None]:  # fmt: skip
+    """The deterministic re-runs where the log allows: this companion's controller, the live estimator."""
     rerun = live = None
-    notes = []
     if own and ms is not None and estimator in ("auto", "adaptive"):
         rerun = rerun_session(tfile, ms)
         if rerun is not None:
@@ -434,56 +473,61 @@ def _replay_one(log: FlightLog, tfile: TlogFile | None, ms: Mission | None, miss
         if live is not None:
             notes.append(f"live estimator re-run on the recorded telemetry: {len(live.t)} published ρ̂ compared, "
                          f"max |Δ| {live.max_abs_diff:.2g}")  # fmt: skip
+    return rerun, live
+
+
+def _motor_estimates(
+    log: FlightLog, ms: Mission | None, estimator: str, truth: bool, fit: ModelFit | None, notes: list[str]
+) -> tuple[PassiveEstimate | None, PassiveEstimate | None, WrenchReplay | None, ModelFit | None, list[MotorEstimate],
+           str]:  # fmt: skip
+    """The passive estimates, relative and (the model fitting) absolute: (est, rel, wrench, fit, per flight, why)."""
     est = rel = wrench = None
-    fit = None
     per_flight: list[MotorEstimate] = []
-    why = ""
-    if ms is not None and not truth and log.state is not None and estimator != "relative":
-        fit = model_fit(log.state, log.motors, ms.vehicle, log.flights)
-        if not fit.fits:
-            log.warnings.append(fit.note)
     if log.motors is None:
         why = "no motor outputs in the log: no motor estimate"
         notes.append(why)
-    elif not log.flights:
+        return est, rel, wrench, fit, per_flight, why
+    if not log.flights:
         why = "no armed flight in the log: no motor estimate"
         notes.append(why)
+        return est, rel, wrench, fit, per_flight, why
+    model_ok = ms is not None and (fit is None or fit.fits)
+    expo = ms.vehicle.thrust_curve_k if model_ok else log.params.get(
+        "MOT_THST_EXPO", _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5))  # the log's own, where it says
+    rel = estimate_relative(log.motors, log.state, thrust_curve_k=expo)
+    per_flight += [relative_for_flight(log.motors, log.state, fl, expo) for fl in log.flights]
+    if model_ok and log.state is not None and estimator != "relative":
+        est, wrench, fit = _absolute_estimate(log, ms, truth, fit, notes, per_flight)
+    elif ms is None:
+        notes.append("no vehicle model (no --mission): relative estimate only")
+    if est is None:
+        est = rel
+    notes.append(f"passive estimator, {est.note}")
+    return est, rel, wrench, fit, per_flight, ""
+
+
+def _absolute_estimate(log: FlightLog, ms: Mission, truth: bool, fit: ModelFit | None, notes: list[str],
+                       per_flight: list[MotorEstimate]) -> tuple[PassiveEstimate | None, WrenchReplay | None,
+                                                                 ModelFit | None]:  # fmt: skip
+    """The absolute estimate on the mission's model, dropped where every flight says the model is wrong; the wrench
+    estimator along it: (est, wrench, fit)."""
+    est = estimate_absolute(log.state, log.motors, ms.vehicle)
+    abs_fl = [absolute_for_flight(est, log.state, fl) for fl in log.flights]
+    mismatch = None if truth else all_weak_is_mismatch(abs_fl)
+    if mismatch:
+        log.warnings.append(mismatch + "; no absolute estimate or fault events from this model")
+        fit = fit or ModelFit(False, mismatch)
+        fit.fits, fit.note = False, mismatch
+        return None, None, fit
+    per_flight += abs_fl
+    wrench = None
+    if np.isfinite(est.rho).any():
+        wrench = wrench_along(log.state, log.motors, ms.vehicle, log.boots, foreign=not truth)
+        notes.append(f"wrench estimator (online, as flown): {len(wrench.events)} fault event(s)")
+        log.warnings += [f"wrench estimator at {n}" for n in wrench.notes]
     else:
-        model_ok = ms is not None and (fit is None or fit.fits)
-        expo = ms.vehicle.thrust_curve_k if model_ok else log.params.get(
-            "MOT_THST_EXPO", _DEFAULT_EXPO.get(log.vehicle.autopilot_name, 0.5))  # the log's own, where it says
-        rel = estimate_relative(log.motors, log.state, thrust_curve_k=expo)
-        per_flight += [relative_for_flight(log.motors, log.state, fl, expo) for fl in log.flights]
-        if model_ok and log.state is not None and estimator != "relative":
-            est = estimate_absolute(log.state, log.motors, ms.vehicle)
-            abs_fl = [absolute_for_flight(est, log.state, fl) for fl in log.flights]
-            mismatch = None if truth else all_weak_is_mismatch(abs_fl)
-            if mismatch:
-                log.warnings.append(mismatch + "; no absolute estimate or fault events from this model")
-                est = None
-                fit = fit or ModelFit(False, mismatch)
-                fit.fits, fit.note = False, mismatch
-            else:
-                per_flight += abs_fl
-                if np.isfinite(est.rho).any():
-                    wrench = wrench_along(log.state, log.motors, ms.vehicle, log.boots, foreign=not truth)
-                    notes.append(f"wrench estimator (online, as flown): {len(wrench.events)} fault event(s)")
-                    log.warnings += [f"wrench estimator at {n}" for n in wrench.notes]
-                else:
-                    notes.append(f"wrench estimator not run: {abs_fl[0].why_empty}")
-        elif ms is None:
-            notes.append("no vehicle model (no --mission): relative estimate only")
-        if est is None:
-            est = rel
-        notes.append(f"passive estimator, {est.note}")
-    planner = None
-    if ms is not None and log.state is not None and len(log.state) > 1:
-        aligned = own or sidecar
-        planner = planner_along(log.state, ms, aligned)
-    r = ReplayResult(log, ms, mission_note, est, rel, planner, rerun, "; ".join(notes), by_sender, wrench)
-    r.per_flight, r.fit, r.truth, r.live, r.why_no_estimate = per_flight, fit, truth, live, why
-    r.truth_shift_s = shift
-    return r
+        notes.append(f"wrench estimator not run: {abs_fl[0].why_empty}")
+    return est, wrench, fit
 
 
 def summary(r: ReplayResult) -> dict:

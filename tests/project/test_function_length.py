@@ -28,6 +28,7 @@ SPLIT = (
     ("companion/autopilot/ardupilot_mission.py", "fly_ardupilot"),
     ("companion/autopilot/mavsdk_flight.py", "MavsdkPx4Offboard.__init__"),
     ("companion/campaign/cli.py", "cmd_campaign"),
+    ("companion/replay/session.py", "_replay_one"),
 )
 
 

@@ -12,7 +12,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.mission.metrics import compute_metrics, evaluate
 from companion.mission.runner import run_mission
@@ -21,6 +21,9 @@ from mavio import signals
 from quadmodel.mission import VARIANTS, Mission
 from quadmodel.params import RHO_SOURCES
 from quadmodel.schema import ConfigError, load_mission
+
+if TYPE_CHECKING:
+    from companion.autopilot.orchestrate import AutopilotOptions
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -155,47 +158,22 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
     from companion.autopilot.ardupilot import ArduPilotNotFound
     from companion.autopilot.dispatch import fly
     from companion.autopilot.flight import FlightError
-    from companion.autopilot.orchestrate import AutopilotOptions, CannotFly, evaluate_autopilot
+    from companion.autopilot.orchestrate import CannotFly
     from companion.autopilot.px4 import Px4NotFound
 
     ardu = a.autopilot.startswith("ardupilot")
-    for flag, bad in (("--setpoint", a.setpoint != "position" and not ardu), ("--param", a.param and not ardu),
-                      ("--gcs", a.gcs is not None and not ardu)):  # fmt: skip
-        if bad:
-            print(f"companion: error: {flag} is for --autopilot ardupilot-sitl or ardupilot", file=sys.stderr)
-            return EXIT_USAGE
-    params: dict[str, float] = {}
-    for kv in a.param:
-        name, eq, value = kv.partition("=")
-        try:
-            params[name.strip()] = float(value)
-        except ValueError:
-            eq = ""
-        if not eq or not name.strip():
-            print(f"companion: error: --param {kv!r}: expected NAME=VALUE with a number", file=sys.stderr)
-            return EXIT_USAGE
-    for flag, bad in (("--in-process", a.in_process), ("--from-campaign", a.from_campaign),
-                      ("--signing-key", a.signing_key), ("--variant", a.variant != "improved")):  # fmt: skip
-        if bad:
-            print(f"companion: error: {flag} is not for --autopilot runs", file=sys.stderr)
-            return EXIT_USAGE
-    if not a.mission:
-        print("companion: error: MISSION.toml is required", file=sys.stderr)
+    if _ardupilot_flag_misused(a, ardu):
         return EXIT_USAGE
-    if a.speed is not None and not (a.speed > 0.0 and math.isfinite(a.speed)):
-        print(f"companion: error: --speed {a.speed:g}: a positive factor", file=sys.stderr)
+    params = _autopilot_params(a.param)
+    if params is None:
         return EXIT_USAGE
-    if not 0 <= a.instance <= 9:
-        print(f"companion: error: --instance {a.instance}: 0..9", file=sys.stderr)
+    if _autopilot_option_misused(a):
         return EXIT_USAGE
     ms = _load(a.mission)
     if a.seed is not None:
         ms = replace(ms, seed=a.seed)
     out = Path(a.out) if a.out else Path("out") / f"{ms.name}-{a.autopilot}"
-    opt = AutopilotOptions(a.autopilot, a.px4, a.instance, a.speed, out, a.seed, a.quiet,
-                           planner_uses_estimate=a.planner == "estimate", client=a.client,
-                           estimate=a.autopilot != "ardupilot-sitl", ardupilot_dir=a.ardupilot,
-                           ardupilot_params=params, gcs=a.gcs, setpoint=a.setpoint)  # fmt: skip
+    opt = _autopilot_options(a, out, params)
     try:
         m, _ = fly(a.mission, ms, opt, log=lambda s: print(s, file=sys.stderr, flush=True))
     except (Px4NotFound, ArduPilotNotFound, CannotFly) as e:
@@ -208,6 +186,67 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
         print(f"companion: stopped by a signal; {'ArduCopter' if ardu else 'PX4 and sim-bridge'} stopped",
               file=sys.stderr)  # fmt: skip
         return signals.exit_code()
+    return _report_autopilot_run(a, ms, m, out, ardu)
+
+
+def _ardupilot_flag_misused(a: argparse.Namespace, ardu: bool) -> bool:
+    """An ArduPilot-only flag given for PX4 (printed as a usage error)."""
+    for flag, bad in (("--setpoint", a.setpoint != "position" and not ardu), ("--param", a.param and not ardu),
+                      ("--gcs", a.gcs is not None and not ardu)):  # fmt: skip
+        if bad:
+            print(f"companion: error: {flag} is for --autopilot ardupilot-sitl or ardupilot", file=sys.stderr)
+            return True
+    return False
+
+
+def _autopilot_params(kvs: list[str]) -> dict[str, float] | None:
+    """--param NAME=VALUE … as a dict (None, the error printed, where one is not NAME=number)."""
+    params: dict[str, float] = {}
+    for kv in kvs:
+        name, eq, value = kv.partition("=")
+        try:
+            params[name.strip()] = float(value)
+        except ValueError:
+            eq = ""
+        if not eq or not name.strip():
+            print(f"companion: error: --param {kv!r}: expected NAME=VALUE with a number", file=sys.stderr)
+            return None
+    return params
+
+
+def _autopilot_option_misused(a: argparse.Namespace) -> bool:
+    """An option autopilot runs do not take, no mission, or --speed/--instance out of range (printed)."""
+    for flag, bad in (("--in-process", a.in_process), ("--from-campaign", a.from_campaign),
+                      ("--signing-key", a.signing_key), ("--variant", a.variant != "improved")):  # fmt: skip
+        if bad:
+            print(f"companion: error: {flag} is not for --autopilot runs", file=sys.stderr)
+            return True
+    if not a.mission:
+        print("companion: error: MISSION.toml is required", file=sys.stderr)
+        return True
+    if a.speed is not None and not (a.speed > 0.0 and math.isfinite(a.speed)):
+        print(f"companion: error: --speed {a.speed:g}: a positive factor", file=sys.stderr)
+        return True
+    if not 0 <= a.instance <= 9:
+        print(f"companion: error: --instance {a.instance}: 0..9", file=sys.stderr)
+        return True
+    return False
+
+
+def _autopilot_options(a: argparse.Namespace, out: Path, params: dict[str, float]) -> AutopilotOptions:
+    """The command line as the orchestration's AutopilotOptions."""
+    from companion.autopilot.orchestrate import AutopilotOptions
+
+    return AutopilotOptions(a.autopilot, a.px4, a.instance, a.speed, out, a.seed, a.quiet,
+                            planner_uses_estimate=a.planner == "estimate", client=a.client,
+                            estimate=a.autopilot != "ardupilot-sitl", ardupilot_dir=a.ardupilot,
+                            ardupilot_params=params, gcs=a.gcs, setpoint=a.setpoint)  # fmt: skip
+
+
+def _report_autopilot_run(a: argparse.Namespace, ms: Mission, m: dict[str, Any], out: Path, ardu: bool) -> int:
+    """Judge an autopilot flight, print its metrics and criteria, write metrics.json; the exit code."""
+    from companion.autopilot.orchestrate import evaluate_autopilot
+
     checks = evaluate_autopilot(m, ms)
     passed = all(ok for _, ok, _ in checks)
     m["passed"] = passed
@@ -231,9 +270,35 @@ def cmd_mission_autopilot(a: argparse.Namespace) -> int:
 
 
 def cmd_mission_run(a: argparse.Namespace) -> int:
+    """`companion mission run`: fly one mission (in-process or over MAVLink), judge it, write what was asked."""
     if a.autopilot is not None:
         return cmd_mission_autopilot(a)
-    row = None
+    got = _mission_to_run(a)
+    if isinstance(got, int):
+        return got
+    ms, row, scenario = got
+    if a.seed is not None:
+        ms = replace(ms, seed=a.seed)
+    bad = _run_option_error(a)
+    if bad is not None:
+        return bad
+    r, m = _run_one(ms, a.variant, a.quiet, a.in_process, a.tlog, a.speed, a.signing_key)
+    if r.interrupted:
+        print(f"companion: stopped by a signal at t = {r.log['t'][-1] if len(r.log.data) else 0.0:.2f} s; "
+              f"the session so far is in {r.tlog}", file=sys.stderr)  # fmt: skip
+        if a.json:
+            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(a.json).write_text(json.dumps(m, indent=2) + "\n")
+            print(f"metrics (partial) written to {a.json}")
+        return signals.exit_code()
+    passed = _judge_and_print_run(a, ms, r, m, row, scenario)
+    _write_run_outputs(a, r, m)
+    return EXIT_OK if passed else EXIT_FAILED
+
+
+def _mission_to_run(a: argparse.Namespace) -> tuple[Mission, dict[str, Any] | None, dict[str, Any] | None] | int:
+    """The mission file's, or a campaign row's (with the row and its scenario); an exit code on a usage error."""
+    row = scenario = None
     if a.from_campaign:
         from companion.campaign.cli import campaign_mission
 
@@ -251,8 +316,12 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
         return EXIT_USAGE
     else:
         ms = _load(a.mission)
-    if a.seed is not None:
-        ms = replace(ms, seed=a.seed)
+    return ms, row, scenario
+
+
+def _run_option_error(a: argparse.Namespace) -> int | None:
+    """Options the in-process run does not take, or a signing key that does not load: EXIT_USAGE (printed).
+    --out fills in the default --tlog and --json under it."""
     if a.speed is not None and a.in_process:
         print("companion: error: --speed runs the simulator in real time over MAVLink; drop --in-process",
               file=sys.stderr)  # fmt: skip
@@ -274,15 +343,12 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
         except SigningError as e:
             print(f"companion: error: {e}", file=sys.stderr)
             return EXIT_USAGE
-    r, m = _run_one(ms, a.variant, a.quiet, a.in_process, a.tlog, a.speed, a.signing_key)
-    if r.interrupted:
-        print(f"companion: stopped by a signal at t = {r.log['t'][-1] if len(r.log.data) else 0.0:.2f} s; "
-              f"the session so far is in {r.tlog}", file=sys.stderr)  # fmt: skip
-        if a.json:
-            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(a.json).write_text(json.dumps(m, indent=2) + "\n")
-            print(f"metrics (partial) written to {a.json}")
-        return signals.exit_code()
+    return None
+
+
+def _judge_and_print_run(a: argparse.Namespace, ms: Mission, r: RunResult, m: dict[str, Any],
+                         row: dict[str, Any] | None, scenario: dict[str, Any] | None) -> bool:  # fmt: skip
+    """The mission's criteria into the metrics, the tables (and the campaign row's comparison) printed; passed?"""
     checks = evaluate(m, r)
     passed = all(ok for _, ok, _ in checks)
     m["passed"] = passed
@@ -298,6 +364,11 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
         m["campaign_row"] = compare_with_row(r, m, row, scenario, ms.seed)
         print_comparison(m["campaign_row"])
     print(f"\n{'PASSED' if passed else 'FAILED'}")
+    return passed
+
+
+def _write_run_outputs(a: argparse.Namespace, r: RunResult, m: dict[str, Any]) -> None:
+    """What the command line asked for: metrics JSON, plots, the HTML report of the recorded session."""
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(m, indent=2) + "\n")
@@ -313,7 +384,6 @@ def cmd_mission_run(a: argparse.Namespace) -> int:
 
         rr = replay(a.tlog, a.mission)
         print(f"report written to {write_report(report_data(rr, m), Path(a.out) / 'report.html')}")
-    return EXIT_OK if passed else EXIT_FAILED
 
 
 def cmd_mission_compare(a: argparse.Namespace) -> int:

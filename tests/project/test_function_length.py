@@ -29,6 +29,8 @@ SPLIT = (
     ("companion/autopilot/mavsdk_flight.py", "MavsdkPx4Offboard.__init__"),
     ("companion/campaign/cli.py", "cmd_campaign"),
     ("companion/replay/session.py", "_replay_one"),
+    ("companion/cli.py", "cmd_mission_run"),
+    ("companion/cli.py", "cmd_mission_autopilot"),
 )
 
 

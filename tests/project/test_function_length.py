@@ -24,6 +24,13 @@ SPLIT = (
     ("companion/mission/plots.py", "write_plots"),
     ("companion/campaign/sweep.py", "load_sweep"),
     ("mavio/link.py", "UdpEndpoint._ingest"),
+    ("companion/mission/metrics.py", "compute_metrics"),
+    ("companion/autopilot/ardupilot_mission.py", "fly_ardupilot"),
+    ("companion/autopilot/mavsdk_flight.py", "MavsdkPx4Offboard.__init__"),
+    ("companion/campaign/cli.py", "cmd_campaign"),
+    ("companion/replay/session.py", "_replay_one"),
+    ("companion/cli.py", "cmd_mission_run"),
+    ("companion/cli.py", "cmd_mission_autopilot"),
 )
 
 

@@ -510,7 +510,7 @@ def compiled_modules() -> list[str]:
     out = []
     for name, mod in list(sys.modules.items()):
         f = getattr(mod, "__file__", None) or ""
-        if name.split(".")[0] in ("companion", "sim_bridge") and not f.endswith(".py"):
+        if name.split(".")[0] in ("quadmodel", "mavio", "companion", "sim_bridge") and not f.endswith(".py"):
             out.append(name)
     return sorted(out)
 

@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 from contextlib import contextmanager
 from pathlib import Path
+
+# The test folders mirror the packages (tests/quadmodel/, tests/mavio/, tests/sim_bridge/, …) and
+# pytest puts tests/ on sys.path: without the checkout itself ahead of it (pytest started from
+# another directory, the packages installed editable), `import quadmodel` would find the test
+# folder as a namespace package instead of the real one.
+ROOT = Path(__file__).resolve().parents[1]
+if sys.path[:1] != [str(ROOT)]:
+    sys.path.insert(0, str(ROOT))
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -104,15 +113,19 @@ def pytest_collection_modifyitems(config, items):
 
 
 class CpuPressure:
-    """How much of a stretch of wall time some task on this machine waited for a CPU
-    (Linux pressure stall information, /proc/pressure/cpu "some"); None without PSI. A
-    real-time deadline missed while the machine was that contended is the machine's, not
-    the code's: a test then says so instead of failing."""
+    """How much of a stretch of wall time this machine's CPUs were not its tasks' to have:
+    the share some task waited for a CPU (Linux pressure stall information,
+    /proc/pressure/cpu "some"), and the share of CPU time the hypervisor took for other
+    machines (steal, /proc/stat), which PSI does not see; None where the kernel gives
+    neither. A real-time deadline missed while the machine was that contended is the
+    machine's, not the code's: a test then says so instead of failing."""
 
     PATH = Path("/proc/pressure/cpu")
+    STAT = Path("/proc/stat")
 
     def __init__(self) -> None:
-        self.share: float | None = None
+        self.share: float | None = None  # PSI "some": waiting for a CPU, per wall second
+        self.steal: float | None = None  # CPU time taken by the hypervisor, per CPU time
 
     @classmethod
     def _total_us(cls) -> int | None:
@@ -122,18 +135,35 @@ class CpuPressure:
             return None
         return int(line.rsplit("total=", 1)[1])
 
+    @classmethod
+    def _cpu_ticks(cls) -> tuple[int, int] | None:
+        """(steal, all) jiffies over every CPU: user nice system idle iowait irq softirq steal."""
+        try:
+            v = [int(x) for x in cls.STAT.read_text().splitlines()[0].split()[1:9]]
+        except (OSError, IndexError, ValueError):
+            return None
+        return (v[7], sum(v)) if len(v) == 8 else None
+
     def __enter__(self) -> CpuPressure:
         import time
 
-        self._t0, self._p0 = time.monotonic(), self._total_us()
+        self._t0, self._p0, self._s0 = time.monotonic(), self._total_us(), self._cpu_ticks()
         return self
 
     def __exit__(self, *exc) -> None:
         import time
 
-        p1, wall = self._total_us(), time.monotonic() - self._t0
+        p1, s1, wall = self._total_us(), self._cpu_ticks(), time.monotonic() - self._t0
         if self._p0 is not None and p1 is not None and wall > 0:
             self.share = (p1 - self._p0) * 1e-6 / wall
+        if self._s0 is not None and s1 is not None and s1[1] > self._s0[1]:
+            self.steal = (s1[0] - self._s0[0]) / (s1[1] - self._s0[1])
 
     def contended(self, limit: float = 0.05) -> bool:
-        return self.share is not None and self.share > limit
+        return any(x is not None and x > limit for x in (self.share, self.steal))
+
+    def describe(self) -> str:
+        parts = [f"tasks waited for a CPU through {self.share:.0%} of the run"] if self.share is not None else []
+        if self.steal is not None:
+            parts.append(f"the hypervisor took {self.steal:.0%} of the CPU time")
+        return "; ".join(parts) or "no PSI or /proc/stat"

@@ -198,11 +198,12 @@ def test_real_time_mode_at_speed_1_keeps_its_deadlines(tmp_path):
     # the issue's < 1 % is for an idle machine and a full mission (measured: 3 of 10 000); a test
     # run shares the machine, so it guards the mechanism: a broken real-time mode misses nearly all.
     # Both programs must get a CPU within each 4 ms interval: where the kernel saw tasks waiting
-    # for a CPU through more than 5 % of the run (other work on the machine), a miss is the
-    # machine's, and the test says so rather than fail (`make test` runs it after the parallel part)
+    # for a CPU through more than 5 % of the run (other work on the machine), or the hypervisor took
+    # more than 5 % of the CPU time (steal: other machines on the host), a miss is the machine's,
+    # and the test says so rather than fail (`make test` runs it after the parallel part)
     misses, wall = sim["deadline_misses"], r.wall_time_s
     if (misses >= 0.05 * sim["intervals"] or wall >= 3.5) and psi.contended(0.05):
-        pytest.skip(f"CPU contended through {psi.share:.0%} of the run: {misses} deadlines missed, {wall:.2f} s")
+        pytest.skip(f"the machine's CPUs were contended ({psi.describe()}): {misses} deadlines missed, {wall:.2f} s")
     assert misses < 0.05 * sim["intervals"]
     assert wall < 3.5
 

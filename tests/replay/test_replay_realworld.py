@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from companion.logs.tlog_reader import TlogFile, read_tlog_all
-from companion.replay.session import replay, summary
+from companion.replay.session import replay, summary, wrench_along
 
 ROOT = Path(__file__).resolve().parents[2]
 LOGS = ROOT / "tests" / "data" / "logs"
@@ -70,6 +70,15 @@ def test_estimates_run_per_flight_after_a_reboot(rebooted):
     s = summary(r)
     assert [b["boot"] for b in s["boots"]] == [1, 2] and len(s["flights"]) == 2
     assert all(e["sd"] is not None and e["windows"] > 0 and e["samples"] > 0 for e in s["per_flight_estimates"])
+    # the online estimator starts afresh at the reboot: nothing from boot 1 is booked in boot 2
+    # before its flight arms. Without the reset, boot 1's dip at its thrust cut (6.52 s) was
+    # booked as recovering at 7.10 s, in boot 2 (here without the foreign-log rule, which drops that dip)
+    L, vehicle = r.log, r.mission.vehicle
+    b2, f2 = L.boots[1], L.flights[1]
+    carried = [t for t, _ in wrench_along(L.state, L.motors, vehicle).events if b2.t_start <= t < f2.t_start]
+    assert carried  # what the reset is for
+    fresh = wrench_along(L.state, L.motors, vehicle, L.boots).events
+    assert not [t for t, _ in fresh if b2.t_start <= t < f2.t_start]
 
 
 def test_two_real_logs_copied_together_are_two_logs_each_with_its_own_vehicle(tmp_path):

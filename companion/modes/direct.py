@@ -218,16 +218,20 @@ class DirectFlight:
         if self.comp is not None:
             self._compensated(st, us)
             return self.finished(st, us)
-        target = self.target_at(st.t)
-        t0 = time.perf_counter()
-        step = self.update(st, target)
-        tick_s = time.perf_counter() - t0
-        u = self.enc_commands(self.guarded(step), self.P)
+        target, step, tick_s, u = self._tick(st)
         if us < self.end_us:
             self.last_cmd = (_ACTUATORS, (us, u + _PAD12, MODE_ARMED, FLAG_LOCKSTEP))
             link.send_args(self.last_cmd)
         self.book(st, step, target, self.dec_commands(u, self.P), tick_s, us)
         return self.finished(st, us)
+
+    def _tick(self, st):
+        """One controller tick on `st`: → (target, step, its time in s, the guarded commands 0..1)."""
+        target = self.target_at(st.t)
+        t0 = time.perf_counter()
+        step = self.update(st, target)
+        tick_s = time.perf_counter() - t0
+        return target, step, tick_s, self.enc_commands(self.guarded(step), self.P)
 
     def _compensated(self, st, us: int) -> None:
         """Latency budget: the compensator's slots up to us + D, in one datagram with the
@@ -304,11 +308,7 @@ class DirectFlight:
     def control(self, st, slot_us: int) -> list[float]:
         """Latency budget: one controller tick for the slot at slot_us, from the state
         predicted for then; the command joins the datagram being built."""
-        target = self.target_at(st.t)
-        t0 = time.perf_counter()
-        step = self.update(st, target)
-        tick_s = time.perf_counter() - t0
-        u = self.enc_commands(self.guarded(step), self.P)
+        target, step, tick_s, u = self._tick(st)
         if slot_us < self.end_us:
             self.sent.append(mavlink.MAVLink_hil_actuator_controls_message(slot_us, u + _PAD12, MODE_ARMED,
                                                                            FLAG_LOCKSTEP))  # fmt: skip

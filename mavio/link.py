@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import select
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -23,12 +24,60 @@ _NO_ROUTE: dict = {}
 _DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)  # where it is missing (Windows), poll said ready
 _perf = time.perf_counter
 _yield = getattr(os, "sched_yield", lambda: None)  # Windows has none
-# a yield that took longer than this gave the core to another job: the machine is shared, and
-# spinning would hand the round trip to the scheduler (measured at load 9 on 2 cores: 3.6 ms a
-# yield, three quarters of the companion's wall time); the endpoint then blocks in poll(2) for
-# SPIN_BACKOFF_S (a woken sleeper gets the core back at once) before it tries spinning again
+# A yield that took longer than BUSY_YIELD_S gave the core away: either to other jobs on a
+# shared machine, where spinning hands the round trip to the scheduler (measured at load 9
+# on 2 cores: 3.6 ms a yield, three quarters of the companion's wall time), or to the
+# hypervisor (steal: on a 2-core VM at 12-24 % steal, about 240 late yields in 7 s, median
+# 0.3 ms, some of 3-6 ms), where blocking gives nothing back. The kernel tells the two
+# apart: time this thread waited on the run queue (schedstat's run_delay) grows with the
+# first and not the second (measured: a competitor pinned to the core, 992 of 998 ms of
+# late yields; alone, 0.1 of 25 ms). That time goes into a leaky bucket draining at
+# SPIN_LOST_SHARE of the wall time; once over SPIN_LOST_LIMIT_S the endpoint blocks in
+# poll(2) for SPIN_BACKOFF_S (a woken sleeper gets the core back at once) before it tries
+# spinning again. (Backing off at the first late yield blocked the companion through 8 of
+# 8.4 s of a lockstep flight on that VM and halved its speed.) Without schedstat, the late
+# time itself is counted.
 BUSY_YIELD_S = 50e-6
+SPIN_LOST_SHARE = 0.1
+SPIN_LOST_LIMIT_S = 0.02
 SPIN_BACKOFF_S = 1.0
+
+
+class _RunDelay:
+    """s the calling thread has waited on a run queue (Linux /proc/thread-self/schedstat),
+    read without a new file object each time; None where the kernel does not say."""
+
+    def __init__(self) -> None:
+        self._fds: dict[int, int | None] = {}
+
+    def __call__(self) -> float | None:
+        tid = threading.get_ident()
+        fd = self._fds.get(tid, -1)
+        if fd == -1:
+            if len(self._fds) >= 64:  # threads come and go: their files are not kept forever
+                self.close()
+            try:
+                fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+            except (OSError, AttributeError):
+                fd = None
+            self._fds[tid] = fd
+        if fd is None:
+            return None
+        try:
+            return int(os.pread(fd, 128, 0).split()[1]) * 1e-9
+        except (OSError, ValueError, IndexError):  # e.g. a thread that ended, its id taken by this one
+            os.close(fd)
+            del self._fds[tid]
+            return None
+
+    def close(self) -> None:
+        for fd in self._fds.values():
+            if fd is not None:
+                os.close(fd)
+        self._fds.clear()
+
+
+_run_delay = _RunDelay()
 
 
 @dataclass
@@ -131,8 +180,11 @@ class UdpEndpoint:
         # lockstep peers answer within microseconds: poll this long before sleeping in the
         # kernel, which saves the wake-up latency twice per interval (0: always block)
         self.spin_s = 0.0
-        self.spin_backoffs = 0  # times a slow yield switched the spin off for SPIN_BACKOFF_S
+        self.spin_backoffs = 0  # times late yields switched the spin off for SPIN_BACKOFF_S
         self._spin_resume = 0.0
+        self._lost_s = 0.0  # the late yields' bucket (see SPIN_LOST_SHARE) and when it was last drained
+        self._lost_at = 0.0
+        self._queued_s: float | None = None  # run_delay at the last late yield
         self.record_unsent = False
         # who belongs: once the peer is known, datagrams from other addresses are dropped;
         # messages from (system, component) pairs outside `allowed` are dropped (None: any)
@@ -226,10 +278,8 @@ class UdpEndpoint:
                 end = now + min(self.spin_s, timeout_s)
                 while not (ready := bool(poll(0))) and (now := _perf()) <= end:
                     _yield()  # a peer sharing this core runs now (on a free core this returns at once)
-                    if _perf() - now > BUSY_YIELD_S:  # … or another job did: block for a while
-                        self._spin_resume = now + SPIN_BACKOFF_S
-                        self.spin_backoffs += 1
-                        break
+                    if (late := _perf() - now) > BUSY_YIELD_S and self._late_yield(now, late):
+                        break  # … or other jobs did, too often: block for a while
             if not ready and not poll(None if timeout_s is None else timeout_s * 1e3):
                 return []
         try:
@@ -250,6 +300,24 @@ class UdpEndpoint:
             stats.rx_foreign += 1
             return []
         return self._ingest(data)
+
+    def _late_yield(self, now: float, late: float) -> bool:
+        """A yield came back `late` s after `now`: what other jobs took of the time since the
+        last one into the bucket; True (and the spin off for SPIN_BACKOFF_S) once it is over its limit."""
+        back = now + late
+        queued = _run_delay()
+        if queued is not None:  # only what other jobs took counts (see BUSY_YIELD_S); the first sets the base
+            late = max(queued - self._queued_s, 0.0) if self._queued_s is not None else 0.0
+            self._queued_s = queued
+        lost = max(self._lost_s - (now - self._lost_at) * SPIN_LOST_SHARE, 0.0) + late
+        self._lost_at = back
+        if lost <= SPIN_LOST_LIMIT_S:
+            self._lost_s = lost
+            return False
+        self._lost_s = 0.0
+        self._spin_resume = now + SPIN_BACKOFF_S
+        self.spin_backoffs += 1
+        return True
 
     def _ingest(self, data: bytes) -> list:
         """Frame, check, count and record one datagram, in arrival order. A datagram stands

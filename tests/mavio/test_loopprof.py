@@ -5,13 +5,16 @@ spin that backs off when its yields come back late."""
 from __future__ import annotations
 
 import json
+import os
 import socket
 import struct
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import mavio.link as link
 from companion.mission.udp_runner import run_mission_udp
@@ -85,13 +88,71 @@ def test_deferred_tlog_records_keep_their_order_and_stamp(tmp_path):
     assert recs[1][0] == recs[2][0] and recs[3][0] - recs[2][0] >= 2000  # stamped when deferred
 
 
-def test_spin_backs_off_when_a_yield_comes_back_late(monkeypatch):
+def test_spin_keeps_on_through_the_hypervisors_occasional_late_yield(monkeypatch):
+    """A VM's steal makes a yield late now and then (measured: 3 % of the wall time, median
+    0.27 ms); blocking would not give that back, so the spin stays on."""
+    rx = link.UdpEndpoint(1, 1, bind=("127.0.0.1", 0))
+    try:
+        rx.spin_s = 0.002
+        due = [time.perf_counter()]
+
+        def stolen() -> None:  # 0.3 ms lost every 10 ms of wall time
+            if time.perf_counter() >= due[0]:
+                time.sleep(0.0003)
+                due[0] += 0.01
+
+        monkeypatch.setattr(link, "_yield", stolen)
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < 0.15:
+            assert rx.recv(0.002) == []
+        assert rx.spin_backoffs == 0
+    finally:
+        rx.close()
+
+
+def test_late_yields_without_run_queue_wait_are_the_hypervisors_and_keep_the_spin(monkeypatch):
+    """Every yield late (as in the back-off test below), but this thread never waited on the
+    run queue: the time went to the hypervisor, and blocking would not give it back."""
+    rx = link.UdpEndpoint(1, 1, bind=("127.0.0.1", 0))
+    try:
+        rx.spin_s = 0.002
+        monkeypatch.setattr(link, "_yield", lambda: time.sleep(0.0005))
+        monkeypatch.setattr(link, "_run_delay", lambda: 1.0)
+        for _ in range(20):
+            assert rx.recv(0.002) == []
+        assert rx.spin_backoffs == 0
+    finally:
+        rx.close()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="schedstat is Linux's")
+def test_the_run_queue_wait_is_read_from_the_kernel():
+    a = link._run_delay()
+    os.sched_yield()
+    b = link._run_delay()
+    assert a is not None and b is not None and 0.0 <= a <= b
+
+
+def test_spin_backs_off_when_yields_keep_coming_back_late(monkeypatch):
     rx = link.UdpEndpoint(1, 1, bind=("127.0.0.1", 0))
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         rx.spin_s = 0.002
-        monkeypatch.setattr(link, "_yield", lambda: time.sleep(0.0005))  # another job took the core
-        assert rx.recv(0.01) == [] and rx.spin_backoffs == 1
+        queued = [0.0]
+
+        def competitor() -> None:  # another job took the core: this thread waited on the run queue
+            time.sleep(0.0005)
+            queued[0] += 0.0005
+
+        monkeypatch.setattr(link, "_yield", competitor)
+        monkeypatch.setattr(link, "_run_delay", lambda: queued[0])
+        spun = time.perf_counter()
+        for _ in range(20):  # 2 ms of late yields a call, 10 % of it drained: over 20 ms in the twelfth
+            assert rx.recv(0.002) == []
+            if rx.spin_backoffs:
+                break
+        assert rx.spin_backoffs == 1
+        assert time.perf_counter() - spun >= link.SPIN_LOST_LIMIT_S  # not at the first late yield
         assert rx._spin_resume > time.perf_counter()  # blocking in poll for a while now
         assert rx.recv(0.005) == [] and rx.spin_backoffs == 1  # no spin, so no second back-off
         hb = link.mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)

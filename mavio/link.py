@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import select
 import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -41,6 +42,7 @@ BUSY_YIELD_S = 50e-6
 SPIN_LOST_SHARE = 0.1
 SPIN_LOST_LIMIT_S = 0.02
 SPIN_BACKOFF_S = 1.0
+TCP_SEND_TIMEOUT_S = 5  # s a send to a TCP peer may block (see TcpServerEndpoint._accepted)
 
 
 class _RunDelay:
@@ -472,41 +474,6 @@ class UdpEndpoint:
         recorded.append(frame)
         return msg
 
-    def _reset_parser(self) -> None:
-        mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1
-        mav.have_prefix_error = False
-
-    def _parse(self, data: bytes, recorded: list[bytes]) -> list:
-        out = []
-        stats = self.stats
-        by_type = stats.rx_by_type
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input even when robust
-            self._reset_parser()
-            stats.rx_bad += 1
-            return out
-        for msg in msgs:
-            name = msg.get_type()
-            if name == "BAD_DATA":
-                if "signature" in str(getattr(msg, "reason", "")):
-                    stats.rx_sig_rejected += 1
-                else:
-                    stats.rx_bad += 1
-                continue
-            if name.startswith("UNKNOWN_"):
-                stats.rx_unknown += 1
-                recorded.append(msg.get_msgbuf())
-                continue
-            stats.rx_packets += 1
-            by_type[name] = by_type.get(name, 0) + 1
-            out.append(msg)
-            recorded.append(msg.get_msgbuf())
-        return out
-
     def close(self) -> None:
         self.sock.close()
         if self.tlog is not None:
@@ -515,8 +482,9 @@ class UdpEndpoint:
 
 class TcpServerEndpoint(UdpEndpoint):
     """The same MAVLink endpoint over one accepted TCP connection: PX4 SITL connects to
-    its simulator on TCP 4560 + instance. A byte stream, so frames may span reads; the
-    pymavlink parser keeps the remainder between calls."""
+    its simulator on TCP 4560 + instance. A byte stream, so frames may span reads: the
+    whole frames of each read go through the datagram path (`_ingest`: the fast codec,
+    the same checks and counts), a frame cut by the read waits for the next."""
 
     def __init__(self, system: int, component: int, bind: tuple[str, int], tlog: TlogWriter | None = None) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
@@ -535,11 +503,54 @@ class TcpServerEndpoint(UdpEndpoint):
         self.record_unsent = False
         self.lock_peer = True
         self.allowed = None
+        self.peer_types = None
         self.signing = False
+        self.max_datagram = 1 << 17  # one read (64 KiB) and a cut frame before it
+        self._route_key = None
+        self._route: dict = {}
+        self._route_fast: dict = {}
+        self._rest = b""  # the start of a frame the last read cut
+        self._conn_poll = None
 
     @property
     def port(self) -> int:
         return self.listener.getsockname()[1]
+
+    def _accepted(self, conn: socket.socket) -> None:
+        """The connection reads through poll(2) and a non-blocking recv (no socket timeout:
+        with one, every send and read polls first); a send that cannot go on for
+        TCP_SEND_TIMEOUT_S (a peer that stopped reading) fails instead of hanging."""
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(None)
+        try:
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", TCP_SEND_TIMEOUT_S, 0))
+        except (OSError, AttributeError, struct.error):
+            pass
+        self.conn = conn
+        self._conn_poll = _poller(conn)
+
+    @staticmethod
+    def _whole(data: bytes) -> int:
+        """Where the whole frames (and junk) at the start of a stream chunk end: the rest
+        is the start of a frame still on its way."""
+        n, i = len(data), 0
+        while i < n:
+            b = data[i]
+            if b == 0xFD:
+                if i + 3 > n:
+                    break
+                size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            elif b == 0xFE:
+                if i + 2 > n:
+                    break
+                size = 8 + data[i + 1]
+            else:  # junk: `_ingest` counts it and skips to the next magic byte
+                i += 1
+                continue
+            if i + size > n:
+                break
+            i += size
+        return i
 
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
         if self.conn is None:
@@ -557,31 +568,29 @@ class TcpServerEndpoint(UdpEndpoint):
         if self.tlog is not None:
             self.tlog.write_many(bufs)
 
-    def recv(self, timeout_s: float | None) -> list[mavlink.MAVLink_message]:
+    def recv(self, timeout_s: float | None) -> list:
         if self.conn is None:
             self.listener.settimeout(timeout_s)
             try:
-                self.conn, self.peer = self.listener.accept()
+                conn, self.peer = self.listener.accept()
             except (TimeoutError, BlockingIOError):
                 return []
-            self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.conn.settimeout(timeout_s)
+            self._accepted(conn)
+        conn = self.conn
+        if not self._conn_poll(None if timeout_s is None else max(timeout_s, 0.0) * 1e3):
+            return []
         try:
-            data = self.conn.recv(65536)
-        except (TimeoutError, BlockingIOError):  # a zero timeout is a non-blocking read
+            data = conn.recv(65536, _DONTWAIT)
+        except BlockingIOError:
             return []
         if not data:
             raise ConnectionError("the flight stack closed the connection")
-        recorded: list[bytes] = []
         self.stats.rx_datagrams += 1
-        out = self._parse(data, recorded)  # a byte stream: pymavlink keeps partial frames
-        if self.tlog is not None and recorded:
-            self.tlog.write_many(recorded)
-        if self.allowed is not None and out:
-            kept = [m for m in out if (m.get_srcSystem(), m.get_srcComponent()) in self.allowed]
-            self.stats.rx_foreign += len(out) - len(kept)
-            out = kept
-        return out
+        if self._rest:
+            data = self._rest + data
+        end = self._whole(data)
+        self._rest = data[end:]
+        return self._ingest(data[:end] if end < len(data) else data) if end else []
 
     def close(self) -> None:
         if self.conn is not None:

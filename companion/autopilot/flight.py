@@ -59,8 +59,19 @@ STREAMS_OFF = (
     mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
     290, 291,  # ESC_INFO, ESC_STATUS (not in the common dialect pymavlink ships)
-    mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_LOCATION, mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_SYSTEM,
+    mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_LOCATION,
+    mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_SYSTEM,
 )
+
+# what PX4's onboard link streams at high rates for the flight and its estimator: through the fast
+# codec (its records read like pymavlink's messages); in lockstep pymavlink's decoding of these was a
+# fifth of the companion's CPU, which a PX4 on 2 cores competes for
+FAST_TELEMETRY = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "SERVO_OUTPUT_RAW",
+                  "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED")  # fmt: skip
+# … and what it streams that a PX4 client never reads: only CRC-checked and recorded
+UNREAD_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
+    "ATTITUDE", "GLOBAL_POSITION_INT", "ODOMETRY", "ALTITUDE", "VFR_HUD", "ATTITUDE_TARGET", "GPS_RAW_INT",
+    "POSITION_TARGET_GLOBAL_INT", "TIMESYNC"))  # fmt: skip
 
 
 class FlightError(Exception):
@@ -217,6 +228,8 @@ class Px4Offboard:
 
     autopilot_name = "PX4"
     mission_mode = "OFFBOARD"
+    fast_telemetry: tuple[str, ...] = FAST_TELEMETRY
+    unread_ids: frozenset[int] = UNREAD_IDS
 
     def __init__(self, mission: Mission, listen: tuple[str, int], tlog_path: str | None = None,
                  log: Callable[[str], None] = print, rate_hz: float = 50.0, takeoff_alt_m: float = 2.5,
@@ -224,6 +237,8 @@ class Px4Offboard:
         self.ms = mission
         tlog = TlogWriter(tlog_path) if tlog_path else None
         self.ep = UdpEndpoint(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, bind=listen, tlog=tlog)
+        self.ep.fast_ids = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in self.fast_telemetry)
+        self.ep.skip_ids = self.unread_ids
         self.log = log
         self.rate_hz = rate_hz
         self.takeoff_alt_m = takeoff_alt_m

@@ -75,6 +75,9 @@ def attitude_thrust(u_d: float, phi: float, theta: float, m: float, g: float, ho
 class ArduCopterGuided(Px4Offboard):
     autopilot_name = "ArduPilot"
     mission_mode = "GUIDED"
+    # ArduPilot's streams are its own (ATTITUDE and GLOBAL_POSITION_INT may be the state): all through pymavlink
+    fast_telemetry: tuple[str, ...] = ()
+    unread_ids: frozenset[int] = frozenset()
 
     def __init__(self, mission: Mission, listen: tuple[str, int], tlog_path: str | None = None,
                  log: Callable[[str], None] = print, rate_hz: float = 50.0, takeoff_alt_m: float = 2.5,

@@ -45,7 +45,15 @@ from collections import deque
 from collections.abc import Callable
 from types import SimpleNamespace
 
-from companion.autopilot.flight import STREAMS, FlightError, FlightRecord, OffboardPlanner, VehicleClock, arm_retrying
+from companion.autopilot.flight import (
+    STREAMS,
+    UNREAD_IDS,
+    FlightError,
+    FlightRecord,
+    OffboardPlanner,
+    VehicleClock,
+    arm_retrying,
+)
 from mavio.adapter import TelemetryAdapter
 from mavio.link import UdpEndpoint, mavlink
 from mavio.tlog import TlogWriter
@@ -73,11 +81,8 @@ STATE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
 ESTIMATOR_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "SERVO_OUTPUT_RAW",
                       "EXTENDED_SYS_STATE")  # fmt: skip
 _ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in ESTIMATOR_MESSAGES}
-# intake "pymavlink": what PX4's onboard link streams that this client never reads; only CRC-checked and
-# recorded (MAVSDK parses them all the same)
-UNREAD_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
-    "ATTITUDE", "GLOBAL_POSITION_INT", "ODOMETRY", "ALTITUDE", "VFR_HUD", "ATTITUDE_TARGET", "GPS_RAW_INT",
-    "POSITION_TARGET_GLOBAL_INT", "TIMESYNC"))  # fmt: skip
+# intake "pymavlink": what this client never reads is only CRC-checked and recorded (flight.UNREAD_IDS;
+# MAVSDK parses them all the same)
 
 
 def _quiet_log(level, message, file, line) -> bool:

@@ -33,7 +33,8 @@ STAMP = ROOT / "quadmodel" / "_fastpath_stamp.json"
 STAMP_ENV = "APF_FASTPATH_STAMP"
 
 # Hot per profile of a mission run: physics, the control cascade, the estimator, wire; over
-# UDP lockstep also sim-bridge's message builders (px4_api) and the state adapter.
+# UDP lockstep also sim-bridge's message builders (px4_api) and the state adapter; with an autopilot
+# in the loop the live estimator, fed every telemetry message (22.6 → 7.2 µs a message).
 FAST_MODULES = (
     "quadmodel/dynamics.py",
     "quadmodel/faults.py",
@@ -58,6 +59,7 @@ FAST_MODULES = (
     "companion/estimation/fault_monitor.py",
     "mavio/wire.py",
     "mavio/adapter.py",
+    "companion/autopilot/live_estimate.py",
     "quadmodel/mission.py",
     "companion/modes/record.py",
     "companion/mission/runner.py",

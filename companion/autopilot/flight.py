@@ -63,6 +63,9 @@ STREAMS_OFF = (
     mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_SYSTEM,
 )
 
+# datagrams one pump reads when they are already queued (PX4 sends each message alone, and the
+# estimator's three 250 Hz streams come at once): the wait loop's own work is paid once for them
+PUMP_DATAGRAMS = 16
 # what PX4's onboard link streams at high rates for the flight and its estimator: through the fast
 # codec (its records read like pymavlink's messages); in lockstep pymavlink's decoding of these was a
 # fifth of the companion's CPU, which a PX4 on 2 cores competes for
@@ -271,7 +274,13 @@ class Px4Offboard:
 
     # -- link ------------------------------------------------------------------------
     def _pump(self, timeout_s: float) -> None:
-        self._read(timeout_s)
+        """Read the next datagram (waiting up to timeout_s), then those already queued behind
+        it (up to PUMP_DATAGRAMS: an autopilot sends a message a datagram, several at once),
+        then report the vehicle time processed once."""
+        if self._read(timeout_s):
+            n = 1
+            while n < PUMP_DATAGRAMS and self._read(0.0):
+                n += 1
         if self.on_clock is not None:
             self.on_clock(self.clock.s)
 

@@ -61,7 +61,7 @@ from quadmodel import frames
 from quadmodel.vehicle import VehicleParams, command_to_thrust, effectiveness_matrix, full_scale_thrust, invert4
 
 os.environ.setdefault("MAVLINK20", "1")  # DEBUG_FLOAT_ARRAY is MAVLink 2 only
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # type: ignore[import-untyped]  # noqa: E402
 
 ID_SERVO = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
 ID_AOS = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS

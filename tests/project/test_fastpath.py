@@ -60,6 +60,41 @@ def test_compiled_and_interpreted_fly_the_same_mission_bit_for_bit():
     assert r.log["p"][-1][2] > 5.0  # it flew
 
 
+_ESTIMATE = """
+import json, sys
+from pymavlink import mavutil
+from quadmodel import fastpath
+from quadmodel.schema import load_mission
+from companion.autopilot.live_estimate import LiveEstimator
+est = LiveEstimator(load_mission(sys.argv[1]).vehicle)
+log = mavutil.mavlink_connection(sys.argv[2])
+out = []
+while (m := log.recv_match()) is not None:
+    if m.get_srcSystem() == 5:
+        est.feed(m)
+        if m.get_type() == "SERVO_OUTPUT_RAW":
+            out.append(list(est.estimate()[0]))
+print(json.dumps({"mode": fastpath.activate(), "rho": out, "events": [(e.t, e.motor, e.text) for e in est.events]}))
+"""
+
+
+def test_the_live_estimator_compiled_and_interpreted_read_a_real_px4_flight_bit_for_bit():
+    """The online estimator (compiled since it reads every telemetry message of an autopilot
+    in the loop) on a real PX4 SITL session with a motor-3 fault, in both modes."""
+    args = [str(ROOT / "configs" / "missions" / "paper-px4.toml"),
+            str(ROOT / "tests" / "data" / "logs" / "px4_sitl_offboard_session_motor3.tlog")]  # fmt: skip
+    runs = {}
+    for pure in ("1", "0"):
+        env = dict(os.environ, APF_PURE=pure)
+        out = subprocess.run([sys.executable, "-c", _ESTIMATE, *args], env=env, capture_output=True, text=True,
+                             timeout=120, check=True)  # fmt: skip
+        runs[pure] = json.loads(out.stdout)
+    assert runs["1"]["mode"] == "interpreted" and runs["0"]["mode"] == "compiled"
+    assert len(runs["1"]["rho"]) > 5000
+    assert runs["1"]["rho"] == runs["0"]["rho"] and runs["1"]["events"] == runs["0"]["events"]
+    assert runs["0"]["events"] and abs(runs["0"]["rho"][-1][2] - 0.6) < 0.05  # it found motor 3
+
+
 def _fake_tree(tmp_path: Path) -> tuple[Path, tuple[str, ...]]:
     mods = ("pkg/a.py", "pkg/b.py")
     for rel in mods:

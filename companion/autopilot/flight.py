@@ -59,18 +59,19 @@ STREAMS_OFF = (
     mavlink.MAVLINK_MSG_ID_VFR_HUD, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
     290, 291,  # ESC_INFO, ESC_STATUS (not in the common dialect pymavlink ships)
-    mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_LOCATION,
-    mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_SYSTEM,
+    mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_LOCATION, mavlink.MAVLINK_MSG_ID_OPEN_DRONE_ID_SYSTEM,
 )
 
 # datagrams one pump reads when they are already queued (PX4 sends each message alone, and the
 # estimator's three 250 Hz streams come at once): the wait loop's own work is paid once for them
 PUMP_DATAGRAMS = 16
+# what companion.autopilot.live_estimate.LiveEstimator reads (its motor outputs: the SERVO_OUTPUT_RAW it asks for)
+ESTIMATOR_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "SERVO_OUTPUT_RAW",
+                      "EXTENDED_SYS_STATE")  # fmt: skip
 # what PX4's onboard link streams at high rates for the flight and its estimator: through the fast
 # codec (its records read like pymavlink's messages); in lockstep pymavlink's decoding of these was a
 # fifth of the companion's CPU, which a PX4 on 2 cores competes for
-FAST_TELEMETRY = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "SERVO_OUTPUT_RAW",
-                  "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED")  # fmt: skip
+FAST_TELEMETRY = (*ESTIMATOR_MESSAGES, "POSITION_TARGET_LOCAL_NED")
 # … and what it streams that a PX4 client never reads: only CRC-checked and recorded
 UNREAD_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "ATTITUDE", "GLOBAL_POSITION_INT", "ODOMETRY", "ALTITUDE", "VFR_HUD", "ATTITUDE_TARGET", "GPS_RAW_INT",

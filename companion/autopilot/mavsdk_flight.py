@@ -46,6 +46,7 @@ from collections.abc import Callable
 from types import SimpleNamespace
 
 from companion.autopilot.flight import (
+    ESTIMATOR_MESSAGES,
     STREAMS,
     UNREAD_IDS,
     FlightError,
@@ -77,9 +78,6 @@ TELEMETRY_RATES = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "position_velocity
                    mavlink.MAVLINK_MSG_ID_HOME_POSITION: "home",
                    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu"}  # fmt: skip
 STATE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
-# what companion.autopilot.live_estimate.LiveEstimator reads (its motor outputs: the SERVO_OUTPUT_RAW it asks for)
-ESTIMATOR_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "SERVO_OUTPUT_RAW",
-                      "EXTENDED_SYS_STATE")  # fmt: skip
 _ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in ESTIMATOR_MESSAGES}
 # intake "pymavlink": what this client never reads is only CRC-checked and recorded (flight.UNREAD_IDS;
 # MAVSDK parses them all the same)

@@ -269,21 +269,27 @@ class UdpEndpoint:
         if self.tlog is not None:
             self.tlog.write_many(bufs)
 
+    def _readable(self, poll, timeout_s: float | None) -> bool:
+        """Wait until `poll` (the socket's poller) says a read will not block: the spin
+        (spin_s, its back-off) and then poll(2); False on timeout."""
+        if poll(0):
+            return True
+        if timeout_s is not None and timeout_s <= 0.0:
+            return False
+        if self.spin_s > 0.0 and timeout_s and (now := _perf()) >= self._spin_resume:
+            end = now + min(self.spin_s, timeout_s)
+            while (now := _perf()) <= end:
+                _yield()  # a peer sharing this core runs now (on a free core this returns at once)
+                if poll(0):
+                    return True
+                if (late := _perf() - now) > BUSY_YIELD_S and self._late_yield(now, late):
+                    break  # … or other jobs did, too often: block for a while
+        return bool(poll(None if timeout_s is None else timeout_s * 1e3))
+
     def recv(self, timeout_s: float | None) -> list:
         """Messages from the next datagram (empty on timeout). Learns the peer if unset."""
-        poll = self._poll
-        if not poll(0):
-            if timeout_s is not None and timeout_s <= 0.0:
-                return []
-            ready = False
-            if self.spin_s > 0.0 and timeout_s and (now := _perf()) >= self._spin_resume:
-                end = now + min(self.spin_s, timeout_s)
-                while not (ready := bool(poll(0))) and (now := _perf()) <= end:
-                    _yield()  # a peer sharing this core runs now (on a free core this returns at once)
-                    if (late := _perf() - now) > BUSY_YIELD_S and self._late_yield(now, late):
-                        break  # … or other jobs did, too often: block for a while
-            if not ready and not poll(None if timeout_s is None else timeout_s * 1e3):
-                return []
+        if not self._readable(self._poll, timeout_s):
+            return []
         try:
             data, addr = self.sock.recvfrom(65535, _DONTWAIT)
         except BlockingIOError:  # nothing after all (a datagram with a bad checksum is dropped late)
@@ -511,6 +517,10 @@ class TcpServerEndpoint(UdpEndpoint):
         self._route_fast: dict = {}
         self._rest = b""  # the start of a frame the last read cut
         self._conn_poll = None
+        self.spin_s = 0.0  # see UdpEndpoint
+        self.spin_backoffs = 0
+        self._spin_resume = self._lost_s = self._lost_at = 0.0
+        self._queued_s = None
 
     @property
     def port(self) -> int:
@@ -577,7 +587,7 @@ class TcpServerEndpoint(UdpEndpoint):
                 return []
             self._accepted(conn)
         conn = self.conn
-        if not self._conn_poll(None if timeout_s is None else max(timeout_s, 0.0) * 1e3):
+        if not self._readable(self._conn_poll, timeout_s):
             return []
         try:
             data = conn.recv(65536, _DONTWAIT)

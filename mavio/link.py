@@ -160,8 +160,6 @@ class UdpEndpoint:
 
     def __init__(self, system: int, component: int, bind: tuple[str, int] | None = None,
                  peer: tuple[str, int] | None = None, tlog: TlogWriter | None = None) -> None:  # fmt: skip
-        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
-        self.mav.robust_parsing = True
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:  # room for bursts (a flood of junk must not push real batches out of the queue)
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
@@ -172,6 +170,12 @@ class UdpEndpoint:
         # recv waits in poll(2), then reads without blocking: two system calls, and no socket
         # timeout to set (a timeout makes every read poll first); sends block as ever
         self._poll = _poller(self.sock)
+        self._init_link(system, component, peer, tlog)
+
+    def _init_link(self, system: int, component: int, peer: tuple[str, int] | None, tlog: TlogWriter | None) -> None:
+        """What every endpoint holds beside its socket (the TCP endpoint shares it)."""
+        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.mav.robust_parsing = True
         self.peer = peer
         self.tlog = tlog
         self.stats = LinkStats()
@@ -493,34 +497,16 @@ class TcpServerEndpoint(UdpEndpoint):
     the same checks and counts), a frame cut by the read waits for the next."""
 
     def __init__(self, system: int, component: int, bind: tuple[str, int], tlog: TlogWriter | None = None) -> None:
-        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
-        self.mav.robust_parsing = True
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.listener.bind(bind)
         self.listener.listen(1)
         self.sock = self.listener  # until a flight stack connects
-        self.peer = None
         self.conn: socket.socket | None = None
-        self.tlog = tlog
-        self.stats = LinkStats()
-        self.fast_ids = frozenset()
-        self.skip_ids = frozenset()
-        self.record_unsent = False
-        self.lock_peer = True
-        self.allowed = None
-        self.peer_types = None
-        self.signing = False
-        self.max_datagram = 1 << 17  # one read (64 KiB) and a cut frame before it
-        self._route_key = None
-        self._route: dict = {}
-        self._route_fast: dict = {}
-        self._rest = b""  # the start of a frame the last read cut
         self._conn_poll = None
-        self.spin_s = 0.0  # see UdpEndpoint
-        self.spin_backoffs = 0
-        self._spin_resume = self._lost_s = self._lost_at = 0.0
-        self._queued_s = None
+        self._init_link(system, component, None, tlog)
+        self.max_datagram = 1 << 17  # one read (64 KiB) and a cut frame before it
+        self._rest = b""  # the start of a frame the last read cut
 
     @property
     def port(self) -> int:

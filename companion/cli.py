@@ -102,6 +102,8 @@ def metrics_rows(m: dict[str, Any]) -> list[tuple[str, str]]:
         sim = m["link"]["simulator"]
         rows.append(("simulator mode", sim["mode"]))
         rows.append(("deadlines missed (simulator)", f"{sim['deadline_misses']} of {sim['intervals']}"))
+        if sim.get("caught_up_intervals"):
+            rows.append(("intervals caught up (simulator)", str(sim["caught_up_intervals"])))
         rows.append(("link rx/tx packets (companion)", f"{m['link']['companion']['rx_packets']} / "
                      f"{m['link']['companion']['tx_packets']}"))  # fmt: skip
     return rows

@@ -106,7 +106,8 @@ def cmd_serve(a: argparse.Namespace) -> int:
         return 2
     how = "done" if summary["completed"] else "stopped by a signal"
     print(f"sim-bridge: {how}, {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
-          f"({summary['mode']}, {summary['deadline_misses']} of {summary['intervals']} deadlines missed)",
+          f"({summary['mode']}, {summary['deadline_misses']} of {summary['intervals']} deadlines missed"
+          + (f", {summary['caught_up_intervals']} caught up" if srv.speed is not None else "") + ")",
           flush=True)  # fmt: skip
     return 0 if summary["completed"] else signals.exit_code()
 
@@ -169,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
                     "instead of the PX4 simulator API; with --speed, lockstep held to FACTOR × wall clock")  # fmt: skip
     sv.add_argument("--speed", type=float, metavar="FACTOR",
                     help="real-time mode at FACTOR × wall clock (no lockstep: late commands are missed deadlines, "
-                    "the last ones are kept)")  # fmt: skip
+                    "the last ones are kept; held up behind the wall clock, it catches up answer by "
+                    "answer)")  # fmt: skip
     sv.add_argument("--playout", action="store_true",
                     help="real-time mode: a command's time_usec is the simulated time to apply it at; hold each "
                     "until then and apply the newest one due (a jitter buffer, for a companion run with "

@@ -222,6 +222,7 @@ class LockstepServer:
         self.ended: str | None = None  # why the run ended early, if a peer left
         self.deadline_misses = 0
         self.miss_times: list[float] = []
+        self.caught_up = 0  # real time: intervals entered behind the wall clock, answered in lockstep
         self._last_controls = None
         self._last_usec = -1
         self._batch: list = []  # the last batch sent, as (codec, message arguments)
@@ -348,17 +349,28 @@ class LockstepServer:
 
     def _controls_by_deadline(self, t0: float, k: int):
         """Real-time mode: collect actuator messages until this interval's wall-clock end;
-        a batch not answered by then is a missed deadline and the last commands are kept."""
-        due = t0 + (k + 1) * self.engine.interval_us * 1e-6 / self.speed
+        a batch not answered by then is a missed deadline and the last commands are kept.
+        Entered behind the wall clock (this process was held up: on 2 cores PX4's real-time
+        threads preempt it), it waits for this batch's answer instead, up to one interval, and
+        catches up answer by answer. Stepping on without waiting sent PX4 bursts of batches
+        that it took in one read and its EKF integrated as one long IMU step: its velocity
+        estimate went off by up to 1 m/s, its height by up to 3 m (the paper mission, ×1)."""
+        period = self.engine.interval_us * 1e-6 / self.speed
+        due = t0 + (k + 1) * period
+        answer_usec = self.engine.time_usec  # the time of the batch just sent
+        behind = due <= time.perf_counter()
+        if behind:
+            self.caught_up += 1
+            due = time.perf_counter() + period
         fresh = False
-        while True:
+        while not (fresh and behind):
             left = due - time.perf_counter()
             if left <= 0:
                 break
             for msg in self.link.recv(left):
                 if self._usable(msg):
                     self._last_controls = msg
-                    fresh = fresh or msg.time_usec == self.engine.time_usec
+                    fresh = fresh or msg.time_usec == answer_usec
         if not fresh:
             self.deadline_misses += 1
             self.miss_times.append(self.engine.t)
@@ -442,6 +454,7 @@ class LockstepServer:
         summary = {"sim_time_s": eng.t, "wall_time_s": wall, "link": self.link.stats.as_dict(),
                    "mode": "lockstep" if self.speed is None else f"real time ×{self.speed:g}",
                    "deadline_misses": self.deadline_misses, "intervals": max(n - 1, 0),
+                   "caught_up_intervals": self.caught_up,
                    "deadline_miss_times_s": self.miss_times[:100], "completed": completed,
                    "batches_resent": self.resends, "lagged_answers": self.lagged_answers, "mission_epoch_s": epoch,
                    "free_run_intervals": self.free_run_intervals, "ended": self.ended,

@@ -48,12 +48,14 @@ def _fly(tmp_path: Path) -> tuple[int, int, dict]:
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3).pack(mav))  # fmt: skip
         u_hover = 0.55 * 9.81 / 4.0 / 20.0  # paper-quad.toml: m, g, f_max
         pending: list[int] = []
-        seen, most, stalled, done = 0, 0, False, False
+        seen, most, stalled, done, first_at = 0, 0, False, False, 0.0
 
         def take(data: bytes) -> None:
-            nonlocal seen
+            nonlocal seen, first_at
             for msg in mav.parse_buffer(data) or []:
                 if msg.get_type() == "HIL_SENSOR":
+                    if not pending:
+                        first_at = time.perf_counter()
                     pending.append(msg.time_usec)
                     seen += 1
 
@@ -71,7 +73,9 @@ def _fly(tmp_path: Path) -> tuple[int, int, dict]:
                     done = True
                     break
                 take(more)
-            if seen > 10:  # past the start (PX4's handshake: batches unanswered until its first answer)
+            # past the start (PX4's handshake: batches unanswered until its first answer), and where
+            # the stand-in answered within the interval (a stand-in held up longer is itself late)
+            if seen > 10 and time.perf_counter() - first_at < 0.004 / SPEED:
                 most = max(most, len(pending))
             sock.sendall(mavlink.MAVLink_hil_actuator_controls_message(
                 pending[-1], [u_hover] * 4 + [0.0] * 12, 128, 1).pack(mav))  # fmt: skip

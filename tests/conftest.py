@@ -27,6 +27,36 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 
 
 @contextmanager
+def px4_like_client(mission: Path, *serve_args: str):
+    """sim-bridge serving `mission` over TCP on a free port (`serve --tcp`, and serve_args),
+    and a socket connected to it that has said hello as PX4 does (HEARTBEAT first): yields
+    (the sim-bridge process, the socket, a pymavlink MAVLink 2 encoder/parser). The process
+    is killed if it is still running at the end."""
+    import subprocess
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    port = free_port(socket.SOCK_STREAM)
+    # the port is 4560 + instance: pick the instance that lands on a free port
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_bridge.cli", "serve", str(mission), "--tcp", "--instance", str(port - 4560),
+         *serve_args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert f"lockstep on tcp {port}" in proc.stdout.readline()
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+            mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+            mav.robust_parsing = True
+            sock.sendall(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3).pack(mav))  # fmt: skip
+            yield proc, sock, mav
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+@contextmanager
 def mission_variant(base: Path, old: str, new: str, name: str):
     """A copy of a mission file with one text replaced, beside the original (so its
     includes resolve), removed afterwards."""
@@ -55,6 +85,8 @@ REALTIME = (
     "tests/modes/test_hardening.py::test_fuzzed_datagrams_during_a_mission_change_nothing",
     # states must come strictly later: a batch repeated after sim-bridge's 0.2 s resend is not
     "tests/sim_bridge/test_px4_sitl_handshake.py::",
+    # paced by the wall clock (real time at ×0.25) around a 0.2 s stall of sim-bridge
+    "tests/sim_bridge/test_real_time_catch_up.py::",
     "tests/modes/test_offboard.py::",
     "tests/sim_bridge/test_control_port.py::",
     "tests/replay/test_replay_realworld.py::test_decoding_every_message_is_at_least_twice_pymavlinks_rate",

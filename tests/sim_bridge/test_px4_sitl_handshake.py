@@ -5,12 +5,9 @@ sensor batch with HIL_ACTUATOR_CONTROLS in lockstep, and flies a hover."""
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
-import sys
 from pathlib import Path
 
-from conftest import free_port
+from conftest import px4_like_client
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -20,20 +17,7 @@ PAPER = ROOT / "configs" / "missions" / "paper.toml"
 
 
 def test_fake_px4_hovers_on_sim_bridge_over_tcp():
-    port = free_port(socket.SOCK_STREAM)
-    # the port is 4560 + instance: pick the instance that lands on a free port
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_bridge.cli", "serve", str(PAPER), "--tcp", "--instance", str(port - 4560),
-         "--duration", "4", "--no-gcs"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert f"lockstep on tcp {port}" in proc.stdout.readline()
-        sock = socket.create_connection(("127.0.0.1", port), timeout=10)
-        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-        mav.robust_parsing = True
-        sock.sendall(mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3).pack(mav))  # fmt: skip
+    with px4_like_client(PAPER, "--duration", "4", "--no-gcs") as (proc, sock, mav):
         m, g, f_full = 0.55, 9.81, 20.0  # paper-quad.toml
         z_ref, sensors, alts, last_us = 2.0, 0, [], -1
         while True:
@@ -56,10 +40,6 @@ def test_fake_px4_hovers_on_sim_bridge_over_tcp():
                 u = min(max(thrust / 4.0 / f_full, 0.0), 1.0)
                 sock.sendall(mavlink.MAVLink_hil_actuator_controls_message(
                     msg.time_usec, [u] * 4 + [0.0] * 12, 128, 1).pack(mav))  # fmt: skip
-        sock.close()
         assert proc.wait(timeout=30) == 0, proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert sensors == len(alts) == 1001  # one batch per 4 ms interval over 4 s
     assert abs(alts[-1] - z_ref) < 0.05 and max(alts) < 2.6

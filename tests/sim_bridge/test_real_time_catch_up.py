@@ -10,13 +10,11 @@ import json
 import os
 import select
 import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-from conftest import free_port
+import numpy as np
+from conftest import px4_like_client
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -32,20 +30,9 @@ def _fly(tmp_path: Path) -> tuple[int, int, dict]:
     """A PX4-like stand-in on sim-bridge's TCP port at --speed SPEED; sim-bridge is stopped
     (SIGSTOP) for STALL_S once. Returns (most batches pending at once after the start,
     batches seen, sim-bridge's summary)."""
-    port = free_port(socket.SOCK_STREAM)
     truth = tmp_path / "truth.npz"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_bridge.cli", "serve", str(PAPER), "--tcp", "--instance", str(port - 4560),
-         "--duration", "0.8", "--speed", str(SPEED), "--no-gcs", "--truth-log", str(truth)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert f"on tcp {port}" in proc.stdout.readline()
-        sock = socket.create_connection(("127.0.0.1", port), timeout=10)
-        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-        mav.robust_parsing = True
-        sock.sendall(mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3).pack(mav))  # fmt: skip
+    with px4_like_client(PAPER, "--duration", "0.8", "--speed", str(SPEED), "--no-gcs",
+                         "--truth-log", str(truth)) as (proc, sock, mav):  # fmt: skip
         u_hover = 0.55 * 9.81 / 4.0 / 20.0  # paper-quad.toml: m, g, f_max
         pending: list[int] = []
         seen, most, stalled, done, first_at = 0, 0, False, False, 0.0
@@ -85,13 +72,7 @@ def _fly(tmp_path: Path) -> tuple[int, int, dict]:
                 os.kill(proc.pid, signal.SIGSTOP)
                 time.sleep(STALL_S)
                 os.kill(proc.pid, signal.SIGCONT)
-        sock.close()
         assert proc.wait(timeout=30) == 0, proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    import numpy as np
-
     with np.load(truth) as z:
         meta = json.loads(str(z["meta"]))
     return most, seen, meta

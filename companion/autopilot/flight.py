@@ -357,10 +357,16 @@ class Px4Offboard:
     def wait(self, done: Callable[[], bool], vehicle_s: float, what: str,
              during: Callable[[], None] | None = None) -> None:  # fmt: skip
         """Pump until done() holds (calling during() after each read); FlightError after
-        vehicle_s of vehicle time (or when its clock stops for stall_s of wall time)."""
+        vehicle_s of vehicle time heard (or when its clock stops for stall_s of wall time).
+        A clock back after a silence (link_timeout_s of wall time) has leapt over time nobody
+        heard: the wait counts on from where it resumed. Counted against the wait, a 4 s
+        silence ended it at the first message back when that was not the state awaited."""
         start = self.clock.s
         while not done():
+            heard_wall, heard_s = self.clock.wall, self.clock.s
             self._pump(0.05)
+            if start >= 0.0 and self.clock.wall - heard_wall > self.link_timeout_s:
+                start += self.clock.s - heard_s
             if during is not None:
                 during()
             if start >= 0.0 and self.clock.s - start > vehicle_s:

@@ -33,6 +33,10 @@ class StateFields:
     time_usec: int
     ned: tuple[float, ...]
 
+    def __init__(self, time_usec: int, ned: tuple[float, ...]) -> None:
+        object.__setattr__(self, "time_usec", time_usec)
+        object.__setattr__(self, "ned", ned)
+
 
 def encode_state(s: VehicleState, time_usec: int) -> StateFields:
     """Internal ENU/FLU state → wire values (the simulator's side)."""

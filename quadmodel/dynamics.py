@@ -49,6 +49,11 @@ class PlantState:
     f: list[float]  # actual motor thrusts (N), after lag
     landed: bool = True
 
+    def __init__(self, x: list[float], f: list[float], landed: bool = True) -> None:
+        self.x = x
+        self.f = f
+        self.landed = landed
+
     @staticmethod
     def at_rest(p: tuple[float, float, float] = (0.0, 0.0, 0.0), yaw: float = 0.0) -> PlantState:
         x = [p[0], p[1], p[2], 0.0, 0.0, 0.0, math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw), 0.0, 0.0, 0.0]

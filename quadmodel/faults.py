@@ -17,6 +17,13 @@ class Disturbance:
     force: tuple[float, float, float] = (0.0, 0.0, 0.0)
     torque: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    def __init__(self, D: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+                 force: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 torque: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:  # fmt: skip
+        self.D = D
+        self.force = force
+        self.torque = torque
+
 
 NO_DISTURBANCE = Disturbance()
 

@@ -16,6 +16,13 @@ class VehicleState:
     q: Quat  # attitude (w, x, y, z), body FLU → world ENU
     omega: Vec3  # body rates p, q, r (rad/s, FLU)
 
+    def __init__(self, t: float, p: Vec3, v: Vec3, q: Quat, omega: Vec3) -> None:
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "p", p)
+        object.__setattr__(self, "v", v)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "omega", omega)
+
 
 @dataclass(frozen=True, slots=True)
 class TargetState:
@@ -24,3 +31,8 @@ class TargetState:
     p: Vec3
     v: Vec3
     a: Vec3
+
+    def __init__(self, p: Vec3, v: Vec3, a: Vec3) -> None:
+        object.__setattr__(self, "p", p)
+        object.__setattr__(self, "v", v)
+        object.__setattr__(self, "a", a)

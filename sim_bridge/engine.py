@@ -24,6 +24,15 @@ class TruthRow:
     rho: tuple[float, float, float, float]
     plant_saturated: bool
 
+    def __init__(self, k: int, t: float, x: list[float], f: list[float], rho: tuple[float, float, float, float],
+                 plant_saturated: bool) -> None:  # fmt: skip
+        self.k = k
+        self.t = t
+        self.x = x
+        self.f = f
+        self.rho = rho
+        self.plant_saturated = plant_saturated
+
 
 @dataclass
 class SimEngine:

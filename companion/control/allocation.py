@@ -21,6 +21,12 @@ class Allocation:
     yaw_scale: float  # fraction of the yaw torque kept
     rp_scale: float  # fraction of the roll/pitch torque kept
 
+    def __init__(self, f: list[float], saturated: bool, yaw_scale: float, rp_scale: float) -> None:
+        self.f = f
+        self.saturated = saturated
+        self.yaw_scale = yaw_scale
+        self.rp_scale = rp_scale
+
 
 def _max_scale(b: list[float], d: list[float], hi: list[float]) -> float:
     """Largest s in [0, 1] with 0 ≤ b_i + s d_i ≤ hi_i for all i (b already feasible)."""

@@ -24,6 +24,11 @@ class RepulsionResult:
     trapped: bool  # some obstacle's trapped (height-factor) branch is active
     active: int  # number of obstacles exerting force
 
+    def __init__(self, force: Vec3, trapped: bool, active: int) -> None:
+        self.force = force
+        self.trapped = trapped
+        self.active = active
+
 
 def attraction(p: Vec3, v: Vec3, p_t: Vec3, v_t: Vec3, a_t: Vec3, m: float, K: Vec3, g: float, gains: APFGains) -> Vec3:
     """Backstepping attraction (paper (12)–(14), masses restored per SPEC §5).

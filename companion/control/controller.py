@@ -33,6 +33,15 @@ class ControlStep:
     eta: tuple[float, float, float, float]
     wrench: WrenchEstimate  # the wrench estimator's ρ and its standard deviation
 
+    def __init__(self, f: list[float], ref: ReferenceOutput, att: AttitudeDemand, ftc: FTCOutput,
+                 eta: tuple[float, float, float, float], wrench: WrenchEstimate) -> None:  # fmt: skip
+        self.f = f
+        self.ref = ref
+        self.att = att
+        self.ftc = ftc
+        self.eta = eta
+        self.wrench = wrench
+
 
 class Controller:
     def __init__(self, params: VehicleParams, config: ControllerConfig, obstacles: tuple[Obstacle, ...]) -> None:

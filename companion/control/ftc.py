@@ -111,6 +111,18 @@ class FTCOutput:
     dbar_hat: list[float]
     V2: float  # ½|z4|² + ½|z5|²
 
+    def __init__(self, f: list[float], alloc: Allocation, e: list[float], z4: list[float], z5: list[float],
+                 eta_d: list[float], rho_hat: list[float], dbar_hat: list[float], V2: float) -> None:  # fmt: skip
+        self.f = f
+        self.alloc = alloc
+        self.e = e
+        self.z4 = z4
+        self.z5 = z5
+        self.eta_d = eta_d
+        self.rho_hat = rho_hat
+        self.dbar_hat = dbar_hat
+        self.V2 = V2
+
 
 class AdaptiveFTC:
     """The tracking loop's inner part: η_d → motor thrusts, estimating ρ̂ and D̄̂ online.

@@ -25,6 +25,13 @@ class AttitudeDemand:
     theta_d: float  # rad
     z3: Vec3  # position error p − p_d (m)
 
+    def __init__(self, Omega: Vec3, u_d: float, phi_d: float, theta_d: float, z3: Vec3) -> None:
+        self.Omega = Omega
+        self.u_d = u_d
+        self.phi_d = phi_d
+        self.theta_d = theta_d
+        self.z3 = z3
+
 
 def position_control(
     p: Vec3,

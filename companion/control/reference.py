@@ -145,6 +145,14 @@ class ReferenceOutput:
     projected: bool
     reanchored: bool
 
+    def __init__(self, p_d: Vec3, v_d: Vec3, F_ref: Vec3, trapped: bool, projected: bool, reanchored: bool) -> None:
+        self.p_d = p_d
+        self.v_d = v_d
+        self.F_ref = F_ref
+        self.trapped = trapped
+        self.projected = projected
+        self.reanchored = reanchored
+
 
 class ReferenceGenerator:
     """Virtual point mass under the APF force. `force_update` runs at the APF rate,

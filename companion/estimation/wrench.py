@@ -41,6 +41,11 @@ class WrenchEstimate:
     sd: list[float]
     active: bool  # updated this tick (airborne, thrusts usable)
 
+    def __init__(self, rho: list[float], sd: list[float], active: bool) -> None:
+        self.rho = rho
+        self.sd = sd
+        self.active = active
+
 
 class WrenchEstimator:
     def __init__(self, params: VehicleParams, dt: float, gains: WrenchGains | None = None) -> None:

@@ -160,3 +160,51 @@ def test_compiled_missions_pickle_through_their_constructors(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(ROOT / "configs" / "missions" / "paper-realistic.toml")],
                          cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
     assert out.stdout.split() == ["compiled", "True"], out.stderr
+
+
+def test_no_interpreted_constructor_runs_in_a_compiled_tick():
+    """mypyc compiles a dataclass's methods but not the `__init__` that @dataclass writes
+    (exec'd Python: 1.7 µs a frozen VehicleState against 0.16 µs native), so the classes
+    built every tick define their own. A new per-tick class without one fails here,
+    named: nothing but compiled code runs in 2 s of a compiled mission."""
+    ms = replace(load_mission(PAPER), duration_s=2.0)
+    ran: dict[str, int] = {}
+
+    def seen(frame, event, arg):
+        if event == "call" and frame.f_code.co_name == "__init__" and frame.f_code.co_filename == "<string>":
+            name = type(frame.f_locals.get("self")).__name__
+            ran[name] = ran.get(name, 0) + 1
+
+    run_mission(ms)  # the set-up's one-off objects (mission, controller) are built here, not timed below
+    sys.setprofile(seen)
+    try:
+        r = run_mission(ms)
+    finally:
+        sys.setprofile(None)
+    ticks = len(r.log.data)
+    per_tick = {k: n for k, n in ran.items() if n >= ticks // 2}
+    assert not per_tick, f"interpreted dataclass __init__ per tick: {per_tick} (give the class its own __init__)"
+
+
+def test_the_hand_written_constructors_take_the_dataclass_fields():
+    """Each dataclass of the fast path with its own `__init__` takes exactly its fields, in
+    order, with the same defaults (so `replace`, pickling and a reader of the fields see one
+    class), read from the sources."""
+    import ast
+
+    checked = 0
+    for rel in fastpath.FAST_MODULES:
+        for node in ast.walk(ast.parse((ROOT / rel).read_text())):
+            if not isinstance(node, ast.ClassDef) or not any("dataclass" in ast.unparse(d)
+                                                             for d in node.decorator_list):
+                continue
+            init = next((b for b in node.body if isinstance(b, ast.FunctionDef) and b.name == "__init__"), None)
+            if init is None:
+                continue
+            fields = [(b.target.id, ast.unparse(b.value) if b.value else None) for b in node.body
+                      if isinstance(b, ast.AnnAssign) and isinstance(b.target, ast.Name)]  # fmt: skip
+            args = init.args.args[1:]
+            defaults = [None] * (len(args) - len(init.args.defaults)) + [ast.unparse(d) for d in init.args.defaults]
+            assert [(a.arg, d) for a, d in zip(args, defaults)] == fields, f"{rel}: {node.name}"
+            checked += 1
+    assert checked >= 13

@@ -5,16 +5,16 @@ their messages through these adapters, so a state means the same in each.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Final
 
 from mavio.wire import StateFields
 from quadmodel import frames
 
 # beyond these a value is not a quadrotor's state but a corrupted or hostile message
-MAX_POSITION_M = 1.0e5
-MAX_SPEED_MPS = 300.0
-MAX_RATE_RADPS = 100.0
-MAX_TIME_JUMP_US = 10_000_000
+MAX_POSITION_M: Final = 1.0e5
+MAX_SPEED_MPS: Final = 300.0
+MAX_RATE_RADPS: Final = 100.0
+MAX_TIME_JUMP_US: Final = 10_000_000
 
 
 def check_fields(f: StateFields) -> str | None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Final
 
 from quadmodel.faults import NO_DISTURBANCE, Disturbance, DisturbanceSchedule, FaultSchedule
 from quadmodel.vehicle import VehicleParams, effectiveness_matrix
@@ -26,21 +27,21 @@ from quadmodel.xmath import both, either, fmax, negate, where
 Vec4 = tuple[float, float, float, float]
 
 # State layout (world ENU, body FLU): 0-2 p, 3-5 v, 6-9 q (w,x,y,z), 10-12 ω.
-NX = 13
+NX: Final = 13
 
 # Ground contact (QuadrotorPlant.ground). A touchdown slower than this meets the landing
 # gear; a faster one is a crash and stops dead.
-SOFT_TOUCHDOWN_MPS = 2.0
+SOFT_TOUCHDOWN_MPS: Final = 2.0
 # The gear: a contact acceleration GEAR_STIFFNESS·d − GEAR_DAMPING·v on its compression d,
 # overdamped (ζ = 2) so that it gives little back: from 0.7 m/s (PX4's landing speed) it
 # peaks at GEAR_DAMPING·v ≈ 1.7 g over the g at rest and compresses ≈ 3 cm, then returns
 # to z = 0 over a few seconds (rate ≈ 1.6 /s) at a few cm/s, so a vehicle lands without
 # a hop unless its thrust is within 1 % of its weight.
-GEAR_DAMPING = 24.0  # 1/s
-GEAR_STIFFNESS = 36.0  # 1/s²
+GEAR_DAMPING: Final = 24.0  # 1/s
+GEAR_STIFFNESS: Final = 36.0  # 1/s²
 # On the gear, a vehicle this still (speed, height off z = 0) is at rest.
-SETTLE_MPS = 2e-4
-SETTLE_M = 1e-4
+SETTLE_MPS: Final = 2e-4
+SETTLE_M: Final = 1e-4
 
 
 @dataclass(slots=True)

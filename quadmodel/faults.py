@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 from quadmodel.xmath import anyof, both, either, where
 
@@ -25,7 +26,7 @@ class Disturbance:
         self.torque = torque
 
 
-NO_DISTURBANCE = Disturbance()
+NO_DISTURBANCE: Final = Disturbance()
 
 NO_FAULT = (1.0, 1.0, 1.0, 1.0)
 

@@ -15,13 +15,14 @@ into the world: v_world = q ⊗ v_body ⊗ q*.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from quadmodel.xmath import clamp
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
-_S = math.sqrt(0.5)
+_S: Final = math.sqrt(0.5)
 # ENU → NED is a rotation by π about (1,1,0)/√2, i.e. the quaternion (0, s, s, 0);
 # FRD → FLU is π about x, (0, 1, 0, 0). The attitude maps below are their products.
 
@@ -156,7 +157,7 @@ def wrap_pi(a: float) -> float:
 
 # --- local ENU ↔ geodetic (flat Earth about a home point; fine for a few km) -------
 
-EARTH_RADIUS_M = 6378137.0
+EARTH_RADIUS_M: Final = 6378137.0
 
 
 def local_enu_to_global(p: Vec3, home: Vec3) -> Vec3:
@@ -179,7 +180,7 @@ def global_to_local_enu(g: Vec3, home: Vec3) -> Vec3:
 
 # --- units at the MAVLink boundary -----------------------------------------
 
-G0 = 9.80665  # standard gravity for accelerometer units (m/s²)
+G0: Final = 9.80665  # standard gravity for accelerometer units (m/s²)
 
 
 def m_to_mm(x: float) -> int:

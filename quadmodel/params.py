@@ -7,18 +7,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Final
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
 
-IMPROVED = "improved"  # clearance-height form (z_oi + r_c − z), the SPEC's decision
+IMPROVED: Final = "improved"  # clearance-height form (z_oi + r_c − z), the SPEC's decision
 
 
-LITERAL_HEIGHT = "literal-height"  # the paper's (z_oi − z): stalls at the obstacle top
+LITERAL_HEIGHT: Final = "literal-height"  # the paper's (z_oi − z): stalls at the obstacle top
 
 
-TRADITIONAL = "traditional"  # Khatib's repulsion (paper (8)–(9)), no height factor
+TRADITIONAL: Final = "traditional"  # Khatib's repulsion (paper (8)–(9)), no height factor
 
 
 REPULSION_FORMS = (IMPROVED, LITERAL_HEIGHT, TRADITIONAL)

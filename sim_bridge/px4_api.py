@@ -31,25 +31,27 @@ from pymavlink.dialects.v20 import common as mavlink  # type: ignore[import-unty
 from mavio.mavfast import codec_for  # noqa: E402
 from mavio.wire import StateFields, encode_state  # noqa: E402
 from quadmodel import frames  # noqa: E402
-from quadmodel.state import VehicleState  # noqa: E402
+from quadmodel.state import Quat, Vec3, VehicleState  # noqa: E402
 
 # Home of the local frame (PX4 SITL's default, Zürich) and the Earth field there (gauss, NED).
-HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
+HOME_LAT_DEG: Final = 47.397742
+HOME_LON_DEG: Final = 8.545594
+HOME_ALT_M: Final = 488.0
 MAG_NED_GAUSS = (0.21523, 0.00771, 0.42741)
 
 # HIL_SENSOR fields_updated: accel 0b111, gyro 0b111000, mag 0b111000000, baro bits 9, 11, 12
-FIELDS_UPDATED = 0b111 | 0b111000 | 0b111000000 | (1 << 9) | (1 << 11) | (1 << 12)
+FIELDS_UPDATED: Final = 0b111 | 0b111000 | 0b111000000 | (1 << 9) | (1 << 11) | (1 << 12)
 
 
 HOME = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)
 _MAG_ENU_GAUSS = frames.ned_to_enu(MAG_NED_GAUSS)
 
 # the codecs that pack the `*_args` forms (all numeric messages)
-HIL_SENSOR = codec_for(mavlink.MAVLINK_MSG_ID_HIL_SENSOR)
-HIL_GPS = codec_for(mavlink.MAVLINK_MSG_ID_HIL_GPS)
-HIL_STATE_QUATERNION = codec_for(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
-LOCAL_POSITION_NED = codec_for(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
-ATTITUDE_QUATERNION = codec_for(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+HIL_SENSOR: Final = codec_for(mavlink.MAVLINK_MSG_ID_HIL_SENSOR)
+HIL_GPS: Final = codec_for(mavlink.MAVLINK_MSG_ID_HIL_GPS)
+HIL_STATE_QUATERNION: Final = codec_for(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
+LOCAL_POSITION_NED: Final = codec_for(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+ATTITUDE_QUATERNION: Final = codec_for(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 
 
 # integer ranges of the MAVLink types
@@ -120,7 +122,7 @@ def hil_sensor(time_usec: int, q_enu_flu, omega_flu, acc_world_enu, alt_amsl_m: 
                                                                 alt_amsl_m, g))  # fmt: skip
 
 
-def imu_truth(q_enu_flu, omega_flu, acc_world_enu, g: float):
+def imu_truth(q_enu_flu: Quat, omega_flu: Vec3, acc_world_enu: Vec3, g: float) -> tuple[Vec3, Vec3, Vec3]:
     """The true (specific force, rates, magnetic field), body FRD (m/s², rad/s, gauss)."""
     qc = frames.quat_conj(q_enu_flu)
     f_flu = frames.quat_rotate(qc, (acc_world_enu[0], acc_world_enu[1], acc_world_enu[2] + g))
@@ -135,7 +137,8 @@ def hil_sensor_fields(time_usec: int, f_frd, w_frd, mag_frd, p_hpa: float, alt_a
             mag_frd[2], p_hpa, 0.0, alt_amsl_m, temp_c, FIELDS_UPDATED, 0)
 
 
-def hil_sensor_args(time_usec: int, q_enu_flu, omega_flu, acc_world_enu, alt_amsl_m: float, g: float) -> tuple:
+def hil_sensor_args(time_usec: int, q_enu_flu: Quat, omega_flu: Vec3, acc_world_enu: Vec3, alt_amsl_m: float,
+                    g: float) -> tuple:  # fmt: skip
     f_frd, w_frd, mag_frd = imu_truth(q_enu_flu, omega_flu, acc_world_enu, g)
     p_hpa = frames.pa_to_hpa(pressure_pa(alt_amsl_m))
     return hil_sensor_fields(time_usec, f_frd, w_frd, mag_frd, p_hpa, alt_amsl_m, 15.0)
@@ -145,11 +148,11 @@ def hil_gps(time_usec: int, p_enu, v_enu) -> mavlink.MAVLink_message:
     return mavlink.MAVLink_hil_gps_message(*hil_gps_args(time_usec, p_enu, v_enu))
 
 
-def hil_gps_args(time_usec: int, p_enu, v_enu) -> tuple:
+def hil_gps_args(time_usec: int, p_enu: Vec3, v_enu: Vec3) -> tuple:
     return hil_gps_fields(time_usec, p_enu, frames.enu_to_ned(v_enu), 1.0, 1.0, 10)
 
 
-def hil_gps_fields(time_usec: int, p_enu, v_ned, eph_m: float, epv_m: float, satellites: int) -> tuple:
+def hil_gps_fields(time_usec: int, p_enu: Vec3, v_ned: Vec3, eph_m: float, epv_m: float, satellites: int) -> tuple:
     """HIL_GPS's arguments (a 3D fix) from a position (ENU about home), a NED velocity and
     the accuracies it reports; every integer saturated."""
     lat, lon, alt = local_to_global(p_enu)
@@ -173,7 +176,8 @@ def hil_state_quaternion(time_usec: int, p_enu, v_enu, q_enu_flu, omega_flu, acc
     return mavlink.MAVLink_hil_state_quaternion_message(*args)
 
 
-def hil_state_quaternion_args(time_usec: int, p_enu, v_enu, q_enu_flu, omega_flu, acc_world_enu) -> tuple:
+def hil_state_quaternion_args(time_usec: int, p_enu: Vec3, v_enu: Vec3, q_enu_flu: Quat, omega_flu: Vec3,
+                              acc_world_enu: Vec3) -> tuple:  # fmt: skip
     q = frames.quat_enu_flu_to_ned_frd(q_enu_flu)
     w = frames.flu_to_frd(omega_flu)
     lat, lon, alt = local_to_global(p_enu)
@@ -219,8 +223,8 @@ def acceleration(v, v_prev, dt: float) -> tuple[float, float, float]:
     return ((v[0] - v_prev[0]) / dt, (v[1] - v_prev[1]) / dt, (v[2] - v_prev[2]) / dt)
 
 
-def lockstep_batch(time_usec: int, truth: VehicleState, measured: VehicleState, acc_world_enu, g: float, gps: bool,
-                   sensors=None):  # fmt: skip
+def lockstep_batch(time_usec: int, truth: VehicleState, measured: VehicleState, acc_world_enu: Vec3, g: float,
+                   gps: bool, sensors=None):  # fmt: skip
     """One lockstep interval's batch as (codec, message arguments): HIL_SENSOR, HIL_GPS
     (when `gps`), the measured state as LOCAL_POSITION_NED and ATTITUDE_QUATERNION, and
     the truth as HIL_STATE_QUATERNION, which closes the batch. With `sensors` (a

@@ -53,7 +53,7 @@ import heapq
 import math
 import os
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from companion.estimation.fault_monitor import FaultMonitor
 from companion.estimation.wrench_model import collective, thrust_axis, torque
@@ -63,19 +63,19 @@ from quadmodel.vehicle import VehicleParams, command_to_thrust, effectiveness_ma
 os.environ.setdefault("MAVLINK20", "1")  # DEBUG_FLOAT_ARRAY is MAVLink 2 only
 from pymavlink.dialects.v20 import common as mavlink  # type: ignore[import-untyped]  # noqa: E402
 
-ID_SERVO = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
-ID_AOS = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
-ID_HILAC = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-ID_IMU = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
-ID_ATT = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
-ID_LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-ID_ESS = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
-ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+ID_SERVO: Final = mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+ID_AOS: Final = mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+ID_HILAC: Final = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+ID_IMU: Final = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+ID_ATT: Final = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+ID_LPN: Final = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+ID_ESS: Final = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+ON_GROUND: Final = mavlink.MAV_LANDED_STATE_ON_GROUND
 MOTOR_KINDS = {"SERVO_OUTPUT_RAW": ID_SERVO, "ACTUATOR_OUTPUT_STATUS": ID_AOS, "HIL_ACTUATOR_CONTROLS": ID_HILAC}
 # HIGHRES_IMU.fields_updated: accelerometer x, y, z and gyro x, y, z
 IMU_ACC_BITS, IMU_GYRO_BITS = 0b000111, 0b111000
-_WRAP32 = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32 (µs since boot): it wraps every 71.6 min
-_PAD50 = [0.0] * 50  # DEBUG_FLOAT_ARRAY carries 58 floats
+_WRAP32: Final = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32 (µs since boot): it wraps every 71.6 min
+_PAD50: Final = [0.0] * 50  # DEBUG_FLOAT_ARRAY carries 58 floats
 _NAMES = tuple(f"{what}{i}".encode() for what in ("RHO", "RHOSD") for i in range(1, 5))  # as direct mode
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 from companion.control.apf import attraction, repulsion
 from quadmodel.params import IMPROVED, TRADITIONAL, APFGains, FeasibleForce
@@ -45,8 +46,8 @@ def project_force(F: Vec3, m: float, g: float, lim: FeasibleForce, f_total_max: 
 
 # Top guard: gain of the guard's vertical-velocity loop (1/s) and the climb rate per metre
 # the reference is below the guard height (1/s).
-GUARD_KV = 5.0
-GUARD_CLIMB = 2.0
+GUARD_KV: Final = 5.0
+GUARD_CLIMB: Final = 2.0
 
 
 def top_guard_lift(p: Vec3, v: Vec3, obstacles: tuple[Obstacle, ...], gains: APFGains, m: float, Kz: float,

@@ -16,6 +16,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import fastcrc  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavio.framing import next_magic  # noqa: E402
+from mavio.framing import walk as _walk  # noqa: E402
 from mavio.mavfast import MessageCodec, codec_for  # noqa: E402
 from mavio.tlog import TlogWriter  # noqa: E402
 
@@ -352,26 +354,13 @@ class UdpEndpoint:
         fast_ok = 0
         i = 0
         while i < n:
-            # the common case inline, in a few steps: a whole unsigned MAVLink 2 frame of a
-            # routed id from an allowed sender (anything else, _ingest_other)
-            if data[i] == 0xFD and i + 12 <= n and not data[i + 2]:
-                r = fast.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
-                end = i + 10 + data[i + 1]
-                if r is not None and end + 2 <= n and (allowed is None or (data[i + 5], data[i + 6]) in allowed):
-                    extra, unpack, name = r
-                    frame = data[i : end + 2]
-                    if _crc(data[i + 1 : end] + extra) != data[end] | (data[end + 1] << 8):
-                        stats.rx_bad += 1
-                        i = self._next_magic(data, i + 1)  # the length may be what is wrong
-                        continue
-                    if unpack is not None:
-                        out.append(unpack(data[i + 10 : end], frame))
-                    fast_ok += 1
-                    by_type[name] = by_type.get(name, 0) + 1
-                    recorded.append(frame)
-                    i = end + 2
-                    continue
-            i = self._ingest_other(data, i, out, recorded)
+            # the common case, compiled (mavio.framing): whole unsigned MAVLink 2 frames of a
+            # routed id from an allowed sender; whatever it stops at, _ingest_other
+            i, taken, bad = _walk(data, i, fast, allowed, by_type, out, recorded)
+            fast_ok += taken
+            stats.rx_bad += bad
+            if i < n:
+                i = self._ingest_other(data, i, out, recorded)
         stats.rx_packets += fast_ok
         if self.tlog is not None and recorded:
             # written with the next record (our answer, sent first), in this order: see defer_many
@@ -453,12 +442,7 @@ class UdpEndpoint:
         recorded.append(frame)
         return i + len(frame)
 
-    @staticmethod
-    def _next_magic(data: bytes, start: int) -> int:
-        a, b = data.find(b"\xfd", start), data.find(b"\xfe", start)
-        if a < 0:
-            return b if b >= 0 else len(data)
-        return a if b < 0 or a < b else b
+    _next_magic = staticmethod(next_magic)
 
     def _decode_one(self, frame: bytes, recorded: list[bytes]):
         """One delimited frame through pymavlink (signature checks, unknown ids)."""

@@ -58,6 +58,7 @@ FAST_MODULES = (
     "companion/estimation/wrench.py",
     "companion/estimation/fault_monitor.py",
     "mavio/wire.py",
+    "mavio/framing.py",
     "mavio/adapter.py",
     "companion/autopilot/live_estimate.py",
     "quadmodel/mission.py",

@@ -71,9 +71,10 @@ ID_ATT: Final = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
 ID_LPN: Final = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ID_ESS: Final = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ON_GROUND: Final = mavlink.MAV_LANDED_STATE_ON_GROUND
-MOTOR_KINDS = {"SERVO_OUTPUT_RAW": ID_SERVO, "ACTUATOR_OUTPUT_STATUS": ID_AOS, "HIL_ACTUATOR_CONTROLS": ID_HILAC}
+MOTOR_KINDS: Final = {"SERVO_OUTPUT_RAW": ID_SERVO, "ACTUATOR_OUTPUT_STATUS": ID_AOS, "HIL_ACTUATOR_CONTROLS": ID_HILAC}
 # HIGHRES_IMU.fields_updated: accelerometer x, y, z and gyro x, y, z
-IMU_ACC_BITS, IMU_GYRO_BITS = 0b000111, 0b111000
+IMU_ACC_BITS: Final = 0b000111
+IMU_GYRO_BITS: Final = 0b111000
 _WRAP32: Final = 1 << 32  # SERVO_OUTPUT_RAW.time_usec is a uint32 (µs since boot): it wraps every 71.6 min
 _PAD50: Final = [0.0] * 50  # DEBUG_FLOAT_ARRAY carries 58 floats
 _NAMES = tuple(f"{what}{i}".encode() for what in ("RHO", "RHOSD") for i in range(1, 5))  # as direct mode

@@ -42,6 +42,7 @@ FAST_MODULES = (
     "quadmodel/world.py",
     "quadmodel/sensors.py",
     "sim_bridge/px4_api.py",
+    "sim_bridge/hil_sensors.py",
     "quadmodel/xmath.py",
     "quadmodel/params.py",
     "quadmodel/vehicle.py",

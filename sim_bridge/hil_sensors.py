@@ -33,7 +33,7 @@ import numpy as np
 
 from quadmodel import frames
 from quadmodel.mission import Mission, Sensors
-from quadmodel.state import VehicleState
+from quadmodel.state import Vec3, VehicleState
 from sim_bridge import px4_api
 
 # the seed sequence's second word: this module's streams, apart from NoisySensor's
@@ -107,7 +107,7 @@ class HilSensors:
         """The mission's sensors at this HIL_SENSOR period; None when [sensors] is off."""
         return HilSensors(ms.sensors, ms.seed, imu_dt) if ms.sensors.enabled else None
 
-    def imu(self, f_frd, w_frd, mag_frd) -> tuple[list[float], list[float], list[float], list[float]]:
+    def imu(self, f_frd: Vec3, w_frd: Vec3, mag_frd: Vec3) -> tuple[list[float], list[float], list[float], list[float]]:
         """One IMU sample: (specific force, rates, field) measured, and the 5 draws left for
         the barometer and thermometer."""
         n = self._imu.next()

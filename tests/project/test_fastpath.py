@@ -95,6 +95,42 @@ def test_the_live_estimator_compiled_and_interpreted_read_a_real_px4_flight_bit_
     assert runs["0"]["events"] and abs(runs["0"]["rho"][-1][2] - 0.6) < 0.05  # it found motor 3
 
 
+_SENSORS = """
+import json, sys
+from quadmodel import fastpath
+from quadmodel.schema import load_mission
+from sim_bridge.engine import SimEngine
+from sim_bridge.hil_sensors import HilSensors
+from sim_bridge import px4_api
+ms = load_mission(sys.argv[1])
+eng = SimEngine.for_rate(ms, 250.0)
+hs = HilSensors.for_mission(ms, eng.interval_us * 1e-6)
+out, v_prev = [], (0.0, 0.0, 0.0)
+for k in range(2500):  # 10 s: take-off, the climb, the fault at 5 s
+    tr = eng.truth()
+    acc = px4_api.acceleration(tr.v, v_prev, 0.004) if k else (0.0, 0.0, 0.0)
+    v_prev = tr.v
+    out.append([list(hs.hil_sensor_args(eng.time_usec, tr, acc, 9.81))])
+    if k % 25 == 0:
+        out[-1].append(list(hs.hil_gps_args(eng.time_usec, tr)))
+    eng.step([2.2 if k > 50 else 0.0] * 4)
+print(json.dumps({"mode": fastpath.activate(), "out": out}))
+"""
+
+
+def test_px4s_noisy_sensors_compiled_and_interpreted_are_the_same_bit_for_bit():
+    """HIL_SENSOR and HIL_GPS with their seeded noise, bias and quantisation (compiled: PX4
+    reads one per interval), 10 s of a flight in both modes."""
+    runs = {}
+    for pure in ("1", "0"):
+        env = dict(os.environ, APF_PURE=pure)
+        out = subprocess.run([sys.executable, "-c", _SENSORS, str(ROOT / "configs" / "missions" / "paper-px4.toml")],
+                             env=env, capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
+        runs[pure] = json.loads(out.stdout)
+    assert runs["1"]["mode"] == "interpreted" and runs["0"]["mode"] == "compiled"
+    assert len(runs["1"]["out"]) == 2500 and runs["1"]["out"] == runs["0"]["out"]
+    assert runs["0"]["out"][-1][0][3] != runs["0"]["out"][-2][0][3]  # noisy: no two samples alike
+
 def _fake_tree(tmp_path: Path) -> tuple[Path, tuple[str, ...]]:
     mods = ("pkg/a.py", "pkg/b.py")
     for rel in mods:

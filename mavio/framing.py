@@ -54,3 +54,27 @@ def walk(data: bytes, i: int, routes: dict[int, tuple[bytes, Any, str]], allowed
         recorded.append(frame)
         i = end + 2
     return i, taken, bad
+
+
+def whole_frames(data: bytes) -> int:
+    """Where the whole frames (and junk) at the start of a stream chunk end: the rest is
+    the start of a frame still on its way (a TCP read cuts frames anywhere)."""
+    n = len(data)
+    i = 0
+    while i < n:
+        b = data[i]
+        if b == 0xFD:
+            if i + 3 > n:
+                break
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        elif b == 0xFE:
+            if i + 2 > n:
+                break
+            size = 8 + data[i + 1]
+        else:  # junk: the endpoint counts it and skips to the next magic byte
+            i += 1
+            continue
+        if i + size > n:
+            break
+        i += size
+    return i

@@ -16,7 +16,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import fastcrc  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mavio.framing import next_magic  # noqa: E402
+from mavio.framing import next_magic, whole_frames  # noqa: E402
 from mavio.framing import walk as _walk  # noqa: E402
 from mavio.mavfast import MessageCodec, codec_for  # noqa: E402
 from mavio.tlog import TlogWriter  # noqa: E402
@@ -509,28 +509,7 @@ class TcpServerEndpoint(UdpEndpoint):
         self.conn = conn
         self._conn_poll = _poller(conn)
 
-    @staticmethod
-    def _whole(data: bytes) -> int:
-        """Where the whole frames (and junk) at the start of a stream chunk end: the rest
-        is the start of a frame still on its way."""
-        n, i = len(data), 0
-        while i < n:
-            b = data[i]
-            if b == 0xFD:
-                if i + 3 > n:
-                    break
-                size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-            elif b == 0xFE:
-                if i + 2 > n:
-                    break
-                size = 8 + data[i + 1]
-            else:  # junk: `_ingest` counts it and skips to the next magic byte
-                i += 1
-                continue
-            if i + size > n:
-                break
-            i += size
-        return i
+    _whole = staticmethod(whole_frames)
 
     def send(self, *msgs: mavlink.MAVLink_message) -> None:
         if self.conn is None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavio.framing import next_magic, walk
+from mavio.framing import next_magic, walk, whole_frames
 from mavio.mavfast import codec_for
 
 
@@ -52,3 +52,10 @@ def test_next_magic_finds_either_version():
     assert next_magic(b"\x00\x00\xfe\x00\xfd", 0) == 2
     assert next_magic(b"\x00\xfd\xfe", 0) == 1
     assert next_magic(b"\x00\x00", 0) == 2
+
+
+def test_whole_frames_stops_before_a_frame_a_read_cut():
+    a = _frame(LPN)
+    assert whole_frames(a + a[:7]) == len(a)
+    assert whole_frames(b"\x00\x01" + a) == 2 + len(a)  # junk counts as taken (the endpoint skips it)
+    assert whole_frames(a + a) == 2 * len(a) and whole_frames(b"\xfd") == 0
